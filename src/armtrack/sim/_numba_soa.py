@@ -4,16 +4,24 @@ Same math, step by step, as the per-episode fused loop in
 :mod:`armtrack.sim._numba` (world-frame Newton-Euler bias torque, composite
 rigid-body mass matrix, Cholesky solve, RK4 with the torque held, joint
 computed torque / PD with clipping): only the memory layout differs.  Every
-quantity is an array ``(..., L)`` over ``L = LANES`` episodes of one block,
-and every innermost loop runs over those lanes, so LLVM vectorises the
-arithmetic (AVX2 / AVX-512) across episodes.  Blocks run in parallel
-(``prange``).
+quantity holds ``L = LANES`` episodes of one block, and every innermost loop
+runs over those lanes, so LLVM vectorises the arithmetic (AVX2 / AVX-512)
+across episodes.
 
-Sharing: the controller and the first RK4 stage evaluate at the same state,
-so the link frames and world COMs / inertias are computed once per step.
-When the controller's inertials are the plant's, its inverse dynamics is
-``bias + M v`` from the plant's stage-1 bias torque and mass matrix (the
-identity ``RNEA(q, qd, v) = RNEA(q, qd, 0) + M(q) v``; equal to rounding).
+Layout: one flat work buffer per block, joint-major records with the field
+offsets as compile-time constants (see :func:`layout`; one compiled driver
+per joint count, built by :func:`_make`).  That is what lets LLVM vectorise
+the Newton-Euler, composite-inertia and frame loops at all: with one array per
+quantity it needed more runtime alias checks than it allows and left them
+scalar.  Blocks are split over Numba's thread count by Python threads (the
+driver releases the GIL).
+
+Sharing: the controller runs inside RK4 stage 0, which evaluates at the
+measured (= true) state, so the link frames and world COMs / inertias are
+computed once per step.  When the controller's inertials are the plant's, its
+inverse dynamics is ``bias + M v`` from the plant's stage-0 bias torque and
+mass matrix (the identity ``RNEA(q, qd, v) = RNEA(q, qd, 0) + M(q) v``; equal to
+rounding).
 
 ``sin`` / ``cos`` are a vectorisable fdlibm-style pair (Cody-Waite reduction
 by pi/2 with a three-part constant, the FreeBSD ``k_sin`` / ``k_cos``
@@ -24,13 +32,17 @@ vectorisation.  Beyond ``1e5`` rad the kernel falls back to ``np.sin`` /
 
 from __future__ import annotations
 
+from collections import namedtuple
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import numba as nb
 
-__all__ = ["LANES", "run_blocks", "sincos_soa"]
+__all__ = ["LANES", "Layout", "layout", "run_blocks", "sincos_soa"]
 
-#: Episodes per block (lanes of the innermost loops); 64 keeps a block's work
-#: arrays (~110 kB for n = 6) in L2.
+#: Episodes per block (lanes of the innermost loops).  A block's work buffer is
+#: 146 fields x 8 records x 64 lanes (584 kB for n = 6), inside a 1 MB L2;
+#: 64 lanes measured 1.2x faster than 32.
 LANES = 64
 
 _CT, _PD_G, _PD = 0, 1, 2
@@ -80,132 +92,179 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 
 # ---------------------------------------------------------------------------
-# Block kernels: arrays (..., L); R (n+1, 9, L) and P (n+1, 3, L) hold the base
-# frame at index 0 and link i's frame at index i + 1.
+# Work buffer: one flat float64 array per block, joint-major records.
+#
+# Record r (r = 0 .. n + 1) holds LANES values of every field; joint i lives in
+# record i + 1, record 0 holds the base frame and the base's motion, record
+# n + 1 stays zero (the "link beyond the tip": no force, no composite inertia).
+# Every array index inside a lane loop is then ``(i + c) * SL + FIELD + e`` with
+# compile-time SL, FIELD (the factory's closure constants): LLVM sees a single
+# object with constant distances between all accesses, proves them independent
+# and vectorises across lanes without runtime alias checks.  (Separate work
+# arrays needed so many runtime checks that LLVM left the Newton-Euler and
+# composite-inertia loops scalar: "too many memory checks needed".)
 # ---------------------------------------------------------------------------
+_FIELDS = (("R", 9), ("P", 3), ("Z", 3), ("O", 3), ("EZ", 3),
+           ("C", 3), ("IW", 6), ("CC", 3), ("IWC", 6),
+           ("WV", 3), ("AL", 3), ("AP", 3), ("FF", 3), ("NN", 3), ("FO", 6),
+           ("CMP", 10), ("HL", 6), ("M", -1), ("LM", -1), ("DI", 1),
+           ("PM", 1), ("PCOM", 3), ("PI", 9), ("PMOT", 1), ("PVIS", 1), ("PCOU", 1),
+           ("CM", 1), ("CCOM", 3), ("CI", 9), ("CMOT", 1), ("CVIS", 1), ("CCOU", 1),
+           ("KP", 1), ("KD", 1), ("Q", 1), ("QD", 1), ("YQ", 1), ("YV", 1),
+           ("TAU", 1), ("RHS", 1), ("V", 1), ("BIAS", 1),
+           ("K1", 1), ("K2", 1), ("K3", 1), ("KS", 1), ("VQ", 1), ("TC", 1), ("K2Q", 1), ("K3Q", 1),
+           ("RQ", 1), ("RQD", 1), ("RQDD", 1), ("ZERO", 1), ("CT", 1), ("ST", 1), ("DD", 1))
+
+Layout = namedtuple("Layout", ["n", "L", "SL", "NR"] + [f for f, _ in _FIELDS])
+
+
+def layout(n: int, lanes: int = LANES) -> Layout:
+    """Field offsets (in float64 elements) of the work buffer for n joints."""
+    off, t = {}, 0
+    for f, k in _FIELDS:
+        off[f] = t * lanes
+        t += n if k < 0 else k
+    return Layout(n=n, L=lanes, SL=t * lanes, NR=n + 2, **off)
+
+
 @nb.njit(inline="always", fastmath=_FM, error_model="numpy")
-def _kin(q, geo, mdh, R, P, z, o, ez, ct, st, dd):
-    n = q.shape[0]
-    L = q.shape[1]
-    for i in range(n):
+def _kin(W, geo, mdh, Y):
+    """Link frames (records 1..n) from the base (record 0) at the joint values in field YQ."""
+    L, SL = Y.L, Y.SL
+    for i in range(Y.n):
         a, ca, sa, d0, th0, off, pr = (geo[i, 0], geo[i, 1], geo[i, 2], geo[i, 3], geo[i, 4],
                                        geo[i, 5], geo[i, 6])
-        qi = q[i]
+        b0, b1 = i * SL, (i + 1) * SL
         if pr > 0.5:
             c0, s0 = np.cos(th0), np.sin(th0)
             for e in range(L):
-                ct[e] = c0
-                st[e] = s0
-                dd[e] = qi[e] + off
+                W[b1 + Y.CT + e] = c0
+                W[b1 + Y.ST + e] = s0
+                W[b1 + Y.DD + e] = W[b1 + Y.YQ + e] + off
         else:
-            big = False
+            nbig = 0
             for e in range(L):
-                th = qi[e] + off
-                big |= not abs(th) < 1e5
-                st[e], ct[e] = _sincos(th)
-                dd[e] = d0
-            if big:
+                th = W[b1 + Y.YQ + e] + off
+                nbig += 0 if abs(th) < 1e5 else 1
+                s_, c_ = _sincos(th)
+                W[b1 + Y.ST + e] = s_
+                W[b1 + Y.CT + e] = c_
+                W[b1 + Y.DD + e] = d0
+            if nbig > 0:
                 for e in range(L):
-                    th = qi[e] + off
+                    th = W[b1 + Y.YQ + e] + off
                     if not abs(th) < 1e5:
-                        st[e], ct[e] = np.sin(th), np.cos(th)
-        Rp, Pp, Ro, Po, zi, oi, ei = R[i], P[i], R[i + 1], P[i + 1], z[i], o[i], ez[i]
+                        W[b1 + Y.ST + e], W[b1 + Y.CT + e] = np.sin(th), np.cos(th)
+        Rp, Pp, Ro, Po = b0 + Y.R, b0 + Y.P, b1 + Y.R, b1 + Y.P
+        Zi, Oi, Ei = b1 + Y.Z, b1 + Y.O, b1 + Y.EZ
         if mdh == 0:
             for e in range(L):
-                c_, s_, d_ = ct[e], st[e], dd[e]
+                c_, s_, d_ = W[b1 + Y.CT + e], W[b1 + Y.ST + e], W[b1 + Y.DD + e]
                 for r in range(3):
-                    r0, r1, r2 = Rp[3 * r, e], Rp[3 * r + 1, e], Rp[3 * r + 2, e]
-                    zi[r, e] = r2
-                    oi[r, e] = Pp[r, e]
+                    r0 = W[Rp + (3 * r) * L + e]
+                    r1 = W[Rp + (3 * r + 1) * L + e]
+                    r2 = W[Rp + (3 * r + 2) * L + e]
+                    pp = W[Pp + r * L + e]
+                    W[Zi + r * L + e] = r2
+                    W[Oi + r * L + e] = pp
                     u0 = c_ * r0 + s_ * r1
                     u1 = c_ * r1 - s_ * r0
-                    Ro[3 * r, e] = u0
-                    Ro[3 * r + 1, e] = ca * u1 + sa * r2
-                    Ro[3 * r + 2, e] = ca * r2 - sa * u1
-                    Po[r, e] = Pp[r, e] + d_ * r2 + a * u0
-                e0, e1, e2 = _cross(oi[0, e], oi[1, e], oi[2, e], zi[0, e], zi[1, e], zi[2, e])
-                ei[0, e] = e0
-                ei[1, e] = e1
-                ei[2, e] = e2
+                    W[Ro + (3 * r) * L + e] = u0
+                    W[Ro + (3 * r + 1) * L + e] = ca * u1 + sa * r2
+                    W[Ro + (3 * r + 2) * L + e] = ca * r2 - sa * u1
+                    W[Po + r * L + e] = pp + d_ * r2 + a * u0
         else:
             for e in range(L):
-                c_, s_, d_ = ct[e], st[e], dd[e]
+                c_, s_, d_ = W[b1 + Y.CT + e], W[b1 + Y.ST + e], W[b1 + Y.DD + e]
                 for r in range(3):
-                    r0, r1, r2 = Rp[3 * r, e], Rp[3 * r + 1, e], Rp[3 * r + 2, e]
+                    r0 = W[Rp + (3 * r) * L + e]
+                    r1 = W[Rp + (3 * r + 1) * L + e]
+                    r2 = W[Rp + (3 * r + 2) * L + e]
                     v1 = ca * r1 + sa * r2
                     v2 = ca * r2 - sa * r1
-                    pa = Pp[r, e] + a * r0
-                    zi[r, e] = v2
-                    oi[r, e] = pa
-                    Ro[3 * r, e] = c_ * r0 + s_ * v1
-                    Ro[3 * r + 1, e] = c_ * v1 - s_ * r0
-                    Ro[3 * r + 2, e] = v2
-                    Po[r, e] = pa + d_ * v2
-                e0, e1, e2 = _cross(oi[0, e], oi[1, e], oi[2, e], zi[0, e], zi[1, e], zi[2, e])
-                ei[0, e] = e0
-                ei[1, e] = e1
-                ei[2, e] = e2
-
-
-@nb.njit(inline="always", fastmath=_FM, error_model="numpy")
-def _bodies(R, P, com, Icom, c, Iw):
-    """World COMs c (n,3,L), world COM inertias Iw (n,6,L) [xx, xy, xz, yy, yz, zz]."""
-    n = c.shape[0]
-    L = c.shape[2]
-    for i in range(n):
-        Ri, Pi, ci, Ii, cc, Ic = R[i + 1], P[i + 1], com[i], Icom[i], c[i], Iw[i]
+                    pa = W[Pp + r * L + e] + a * r0
+                    W[Zi + r * L + e] = v2
+                    W[Oi + r * L + e] = pa
+                    W[Ro + (3 * r) * L + e] = c_ * r0 + s_ * v1
+                    W[Ro + (3 * r + 1) * L + e] = c_ * v1 - s_ * r0
+                    W[Ro + (3 * r + 2) * L + e] = v2
+                    W[Po + r * L + e] = pa + d_ * v2
         for e in range(L):
-            for r in range(3):
-                cc[r, e] = Pi[r, e] + Ri[3 * r, e] * ci[0, e] + Ri[3 * r + 1, e] * ci[1, e] \
-                    + Ri[3 * r + 2, e] * ci[2, e]
-            # T = R Icom (Icom rows 3k..3k+2), Iw = T R^T
-            t00 = Ri[0, e] * Ii[0, e] + Ri[1, e] * Ii[3, e] + Ri[2, e] * Ii[6, e]
-            t01 = Ri[0, e] * Ii[1, e] + Ri[1, e] * Ii[4, e] + Ri[2, e] * Ii[7, e]
-            t02 = Ri[0, e] * Ii[2, e] + Ri[1, e] * Ii[5, e] + Ri[2, e] * Ii[8, e]
-            t10 = Ri[3, e] * Ii[0, e] + Ri[4, e] * Ii[3, e] + Ri[5, e] * Ii[6, e]
-            t11 = Ri[3, e] * Ii[1, e] + Ri[4, e] * Ii[4, e] + Ri[5, e] * Ii[7, e]
-            t12 = Ri[3, e] * Ii[2, e] + Ri[4, e] * Ii[5, e] + Ri[5, e] * Ii[8, e]
-            t20 = Ri[6, e] * Ii[0, e] + Ri[7, e] * Ii[3, e] + Ri[8, e] * Ii[6, e]
-            t21 = Ri[6, e] * Ii[1, e] + Ri[7, e] * Ii[4, e] + Ri[8, e] * Ii[7, e]
-            t22 = Ri[6, e] * Ii[2, e] + Ri[7, e] * Ii[5, e] + Ri[8, e] * Ii[8, e]
-            Ic[0, e] = t00 * Ri[0, e] + t01 * Ri[1, e] + t02 * Ri[2, e]
-            Ic[1, e] = t00 * Ri[3, e] + t01 * Ri[4, e] + t02 * Ri[5, e]
-            Ic[2, e] = t00 * Ri[6, e] + t01 * Ri[7, e] + t02 * Ri[8, e]
-            Ic[3, e] = t10 * Ri[3, e] + t11 * Ri[4, e] + t12 * Ri[5, e]
-            Ic[4, e] = t10 * Ri[6, e] + t11 * Ri[7, e] + t12 * Ri[8, e]
-            Ic[5, e] = t20 * Ri[6, e] + t21 * Ri[7, e] + t22 * Ri[8, e]
+            e0, e1, e2 = _cross(W[Oi + e], W[Oi + L + e], W[Oi + 2 * L + e],
+                                W[Zi + e], W[Zi + L + e], W[Zi + 2 * L + e])
+            W[Ei + e] = e0
+            W[Ei + L + e] = e1
+            W[Ei + 2 * L + e] = e2
 
 
 @nb.njit(inline="always", fastmath=_FM, error_model="numpy")
-def _rnea(geo, gravity, P, z, o, c, Iw, m, qd, qdd, w, al, ap, F, Nn, fo, out):
-    """Newton-Euler with gravity, no motor / friction: out (n, L)."""
-    n = qd.shape[0]
-    L = qd.shape[1]
+def _bodies(W, Y, fcom, fI, fc, fIw):
+    """World COMs (field fc) and world COM inertias (fIw: xx, xy, xz, yy, yz, zz)."""
+    L, SL = Y.L, Y.SL
+    for i in range(Y.n):
+        b = (i + 1) * SL
+        Ri, Pi, ci, Ii, cc, Ic = b + Y.R, b + Y.P, b + fcom, b + fI, b + fc, b + fIw
+        for e in range(L):
+            R0, R1, R2 = W[Ri + e], W[Ri + L + e], W[Ri + 2 * L + e]
+            R3, R4, R5 = W[Ri + 3 * L + e], W[Ri + 4 * L + e], W[Ri + 5 * L + e]
+            R6, R7, R8 = W[Ri + 6 * L + e], W[Ri + 7 * L + e], W[Ri + 8 * L + e]
+            k0, k1, k2 = W[ci + e], W[ci + L + e], W[ci + 2 * L + e]
+            W[cc + e] = W[Pi + e] + R0 * k0 + R1 * k1 + R2 * k2
+            W[cc + L + e] = W[Pi + L + e] + R3 * k0 + R4 * k1 + R5 * k2
+            W[cc + 2 * L + e] = W[Pi + 2 * L + e] + R6 * k0 + R7 * k1 + R8 * k2
+            I0, I1, I2 = W[Ii + e], W[Ii + L + e], W[Ii + 2 * L + e]
+            I3, I4, I5 = W[Ii + 3 * L + e], W[Ii + 4 * L + e], W[Ii + 5 * L + e]
+            I6, I7, I8 = W[Ii + 6 * L + e], W[Ii + 7 * L + e], W[Ii + 8 * L + e]
+            # T = R Icom, Iw = T R^T
+            t00 = R0 * I0 + R1 * I3 + R2 * I6
+            t01 = R0 * I1 + R1 * I4 + R2 * I7
+            t02 = R0 * I2 + R1 * I5 + R2 * I8
+            t10 = R3 * I0 + R4 * I3 + R5 * I6
+            t11 = R3 * I1 + R4 * I4 + R5 * I7
+            t12 = R3 * I2 + R4 * I5 + R5 * I8
+            t20 = R6 * I0 + R7 * I3 + R8 * I6
+            t21 = R6 * I1 + R7 * I4 + R8 * I7
+            t22 = R6 * I2 + R7 * I5 + R8 * I8
+            W[Ic + e] = t00 * R0 + t01 * R1 + t02 * R2
+            W[Ic + L + e] = t00 * R3 + t01 * R4 + t02 * R5
+            W[Ic + 2 * L + e] = t00 * R6 + t01 * R7 + t02 * R8
+            W[Ic + 3 * L + e] = t10 * R3 + t11 * R4 + t12 * R5
+            W[Ic + 4 * L + e] = t10 * R6 + t11 * R7 + t12 * R8
+            W[Ic + 5 * L + e] = t20 * R6 + t21 * R7 + t22 * R8
+
+
+@nb.njit(inline="always", fastmath=_FM, error_model="numpy")
+def _rnea(W, geo, gravity, Y, fc, fIw, fm, fqd, fqdd, fout):
+    """Newton-Euler with gravity (no motor inertia / friction) into field fout."""
+    L, SL, n = Y.L, Y.SL, Y.n
     g0, g1, g2 = -gravity[0], -gravity[1], -gravity[2]
     for e in range(L):
         for r in range(3):
-            w[r, e] = 0.0
-            al[r, e] = 0.0
-        ap[0, e] = g0
-        ap[1, e] = g1
-        ap[2, e] = g2
+            W[Y.WV + r * L + e] = 0.0
+            W[Y.AL + r * L + e] = 0.0
+        W[Y.AP + e] = g0
+        W[Y.AP + L + e] = g1
+        W[Y.AP + 2 * L + e] = g2
     for i in range(n):
-        Pp, Pi, zi, oi, ci, Ii, mi, qdi, qddi, Fi, Ni = (P[i], P[i + 1], z[i], o[i], c[i], Iw[i],
-                                                          m[i], qd[i], qdd[i], F[i], Nn[i])
+        b0, b1 = i * SL, (i + 1) * SL
         pw = 1.0 if geo[i, 6] > 0.5 else 0.0
         rv = 1.0 - pw
         for e in range(L):
-            zx, zy, zz = zi[0, e], zi[1, e], zi[2, e]
-            w0, w1, w2 = w[0, e], w[1, e], w[2, e]
-            a0, a1, a2 = al[0, e], al[1, e], al[2, e]
-            qv, qa = qdi[e], qddi[e]
-            ox, oy, oz = oi[0, e], oi[1, e], oi[2, e]
-            r1x, r1y, r1z = ox - Pp[0, e], oy - Pp[1, e], oz - Pp[2, e]
+            zx, zy, zz = W[b1 + Y.Z + e], W[b1 + Y.Z + L + e], W[b1 + Y.Z + 2 * L + e]
+            w0, w1, w2 = W[b0 + Y.WV + e], W[b0 + Y.WV + L + e], W[b0 + Y.WV + 2 * L + e]
+            a0, a1, a2 = W[b0 + Y.AL + e], W[b0 + Y.AL + L + e], W[b0 + Y.AL + 2 * L + e]
+            qv, qa = W[b1 + fqd + e], W[b1 + fqdd + e]
+            ox, oy, oz = W[b1 + Y.O + e], W[b1 + Y.O + L + e], W[b1 + Y.O + 2 * L + e]
+            r1x = ox - W[b0 + Y.P + e]
+            r1y = oy - W[b0 + Y.P + L + e]
+            r1z = oz - W[b0 + Y.P + 2 * L + e]
             t0, t1, t2 = _cross(w0, w1, w2, r1x, r1y, r1z)
             u0, u1, u2 = _cross(w0, w1, w2, t0, t1, t2)
             v0, v1, v2 = _cross(a0, a1, a2, r1x, r1y, r1z)
-            aox, aoy, aoz = ap[0, e] + v0 + u0, ap[1, e] + v1 + u1, ap[2, e] + v2 + u2
-            px, py, pz = Pi[0, e], Pi[1, e], Pi[2, e]
+            aox = W[b0 + Y.AP + e] + v0 + u0
+            aoy = W[b0 + Y.AP + L + e] + v1 + u1
+            aoz = W[b0 + Y.AP + 2 * L + e] + v2 + u2
+            px, py, pz = W[b1 + Y.P + e], W[b1 + Y.P + L + e], W[b1 + Y.P + 2 * L + e]
             r2x, r2y, r2z = px - ox, py - oy, pz - oz
             cz0, cz1, cz2 = _cross(w0, w1, w2, zx * qv, zy * qv, zz * qv)
             # Joint type by exact 0/1 weights rv / pw instead of a branch (vectorisable);
@@ -219,154 +278,171 @@ def _rnea(geo, gravity, P, z, o, c, Iw, m, qd, qdd, w, al, ap, F, Nn, fo, out):
             t0, t1, t2 = _cross(w0, w1, w2, r2x, r2y, r2z)
             u0, u1, u2 = _cross(w0, w1, w2, t0, t1, t2)
             v0, v1, v2 = _cross(a0, a1, a2, r2x, r2y, r2z)
-            b0 = aox + v0 + u0 + pw * (2.0 * cz0 + zx * qa)
-            b1 = aoy + v1 + u1 + pw * (2.0 * cz1 + zy * qa)
-            b2 = aoz + v2 + u2 + pw * (2.0 * cz2 + zz * qa)
-            w[0, e], w[1, e], w[2, e] = w0, w1, w2
-            al[0, e], al[1, e], al[2, e] = a0, a1, a2
-            ap[0, e], ap[1, e], ap[2, e] = b0, b1, b2
-            rcx, rcy, rcz = ci[0, e] - px, ci[1, e] - py, ci[2, e] - pz
+            c0 = aox + v0 + u0 + pw * (2.0 * cz0 + zx * qa)
+            c1 = aoy + v1 + u1 + pw * (2.0 * cz1 + zy * qa)
+            c2 = aoz + v2 + u2 + pw * (2.0 * cz2 + zz * qa)
+            W[b1 + Y.WV + e], W[b1 + Y.WV + L + e], W[b1 + Y.WV + 2 * L + e] = w0, w1, w2
+            W[b1 + Y.AL + e], W[b1 + Y.AL + L + e], W[b1 + Y.AL + 2 * L + e] = a0, a1, a2
+            W[b1 + Y.AP + e], W[b1 + Y.AP + L + e], W[b1 + Y.AP + 2 * L + e] = c0, c1, c2
+            rcx = W[b1 + fc + e] - px
+            rcy = W[b1 + fc + L + e] - py
+            rcz = W[b1 + fc + 2 * L + e] - pz
             t0, t1, t2 = _cross(w0, w1, w2, rcx, rcy, rcz)
             u0, u1, u2 = _cross(w0, w1, w2, t0, t1, t2)
             v0, v1, v2 = _cross(a0, a1, a2, rcx, rcy, rcz)
-            mm = mi[e]
-            Fi[0, e] = mm * (b0 + v0 + u0)
-            Fi[1, e] = mm * (b1 + v1 + u1)
-            Fi[2, e] = mm * (b2 + v2 + u2)
-            Ixx, Ixy, Ixz, Iyy, Iyz, Izz = Ii[0, e], Ii[1, e], Ii[2, e], Ii[3, e], Ii[4, e], Ii[5, e]
+            mm = W[b1 + fm + e]
+            W[b1 + Y.FF + e] = mm * (c0 + v0 + u0)
+            W[b1 + Y.FF + L + e] = mm * (c1 + v1 + u1)
+            W[b1 + Y.FF + 2 * L + e] = mm * (c2 + v2 + u2)
+            Ib = b1 + fIw
+            Ixx, Ixy, Ixz = W[Ib + e], W[Ib + L + e], W[Ib + 2 * L + e]
+            Iyy, Iyz, Izz = W[Ib + 3 * L + e], W[Ib + 4 * L + e], W[Ib + 5 * L + e]
             h0 = Ixx * w0 + Ixy * w1 + Ixz * w2
             h1 = Ixy * w0 + Iyy * w1 + Iyz * w2
             h2 = Ixz * w0 + Iyz * w1 + Izz * w2
             k0, k1, k2 = _cross(w0, w1, w2, h0, h1, h2)
-            Ni[0, e] = Ixx * a0 + Ixy * a1 + Ixz * a2 + k0
-            Ni[1, e] = Ixy * a0 + Iyy * a1 + Iyz * a2 + k1
-            Ni[2, e] = Ixz * a0 + Iyz * a1 + Izz * a2 + k2
-    for e in range(L):
-        for r in range(6):
-            fo[r, e] = 0.0
+            W[b1 + Y.NN + e] = Ixx * a0 + Ixy * a1 + Ixz * a2 + k0
+            W[b1 + Y.NN + L + e] = Ixy * a0 + Iyy * a1 + Iyz * a2 + k1
+            W[b1 + Y.NN + 2 * L + e] = Ixz * a0 + Iyz * a1 + Izz * a2 + k2
     for i in range(n - 1, -1, -1):
-        zi, oi, ci, Fi, Ni, oi1 = z[i], o[i], c[i], F[i], Nn[i], o[min(i + 1, n - 1)]
+        b1, b2 = (i + 1) * SL, (i + 2) * SL       # record n + 1: zero force, zero origin
         prism = geo[i, 6] > 0.5
         for e in range(L):
-            fx, fy, fz, nx, ny, nz = fo[0, e], fo[1, e], fo[2, e], fo[3, e], fo[4, e], fo[5, e]
-            ox, oy, oz = oi[0, e], oi[1, e], oi[2, e]
+            fx, fy, fz = W[b2 + Y.FO + e], W[b2 + Y.FO + L + e], W[b2 + Y.FO + 2 * L + e]
+            nx, ny, nz = W[b2 + Y.FO + 3 * L + e], W[b2 + Y.FO + 4 * L + e], W[b2 + Y.FO + 5 * L + e]
+            ox, oy, oz = W[b1 + Y.O + e], W[b1 + Y.O + L + e], W[b1 + Y.O + 2 * L + e]
             # For the last link f = 0, so the term is exactly zero (no branch: vectorises).
-            t0, t1, t2 = _cross(oi1[0, e] - ox, oi1[1, e] - oy, oi1[2, e] - oz, fx, fy, fz)
+            t0, t1, t2 = _cross(W[b2 + Y.O + e] - ox, W[b2 + Y.O + L + e] - oy,
+                                W[b2 + Y.O + 2 * L + e] - oz, fx, fy, fz)
             nx += t0
             ny += t1
             nz += t2
-            F0, F1, F2 = Fi[0, e], Fi[1, e], Fi[2, e]
-            t0, t1, t2 = _cross(ci[0, e] - ox, ci[1, e] - oy, ci[2, e] - oz, F0, F1, F2)
-            nx += Ni[0, e] + t0
-            ny += Ni[1, e] + t1
-            nz += Ni[2, e] + t2
+            F0, F1, F2 = W[b1 + Y.FF + e], W[b1 + Y.FF + L + e], W[b1 + Y.FF + 2 * L + e]
+            t0, t1, t2 = _cross(W[b1 + fc + e] - ox, W[b1 + fc + L + e] - oy,
+                                W[b1 + fc + 2 * L + e] - oz, F0, F1, F2)
+            nx += W[b1 + Y.NN + e] + t0
+            ny += W[b1 + Y.NN + L + e] + t1
+            nz += W[b1 + Y.NN + 2 * L + e] + t2
             fx += F0
             fy += F1
             fz += F2
-            fo[0, e], fo[1, e], fo[2, e], fo[3, e], fo[4, e], fo[5, e] = fx, fy, fz, nx, ny, nz
+            W[b1 + Y.FO + e], W[b1 + Y.FO + L + e], W[b1 + Y.FO + 2 * L + e] = fx, fy, fz
+            W[b1 + Y.FO + 3 * L + e], W[b1 + Y.FO + 4 * L + e], W[b1 + Y.FO + 5 * L + e] = nx, ny, nz
+            zx, zy, zz = W[b1 + Y.Z + e], W[b1 + Y.Z + L + e], W[b1 + Y.Z + 2 * L + e]
             if prism:
-                out[i, e] = zi[0, e] * fx + zi[1, e] * fy + zi[2, e] * fz
+                W[b1 + fout + e] = zx * fx + zy * fy + zz * fz
             else:
-                out[i, e] = zi[0, e] * nx + zi[1, e] * ny + zi[2, e] * nz
+                W[b1 + fout + e] = zx * nx + zy * ny + zz * nz
 
 
 @nb.njit(inline="always", fastmath=_FM, error_model="numpy")
-def _crba(geo, z, ez, c, Iw, m, motor, cmp, HL, M):
-    """Lower triangle of M (n, n, L) by composite rigid bodies about the world origin."""
-    n = c.shape[0]
-    L = c.shape[2]
-    for e in range(L):
-        for r in range(10):
-            cmp[r, e] = 0.0
+def _crba(W, geo, Y, fc, fIw, fm, fmot):
+    """Lower triangle of M (field M, row i in record i + 1) by composite rigid bodies."""
+    L, SL, n = Y.L, Y.SL, Y.n
     for i in range(n - 1, -1, -1):
-        ci, Ii, mi, zi, ei = c[i], Iw[i], m[i], z[i], ez[i]
+        b1, b2 = (i + 1) * SL, (i + 2) * SL       # record n + 1: zero composite
         pw = 1.0 if geo[i, 6] > 0.5 else 0.0
         rv = 1.0 - pw
+        K1, K2, H = b1 + Y.CMP, b2 + Y.CMP, b1 + Y.HL
         for e in range(L):
-            mm = mi[e]
-            cx, cy, cz = ci[0, e], ci[1, e], ci[2, e]
+            mm = W[b1 + fm + e]
+            cx, cy, cz = W[b1 + fc + e], W[b1 + fc + L + e], W[b1 + fc + 2 * L + e]
+            Ib = b1 + fIw
             cc = cx * cx + cy * cy + cz * cz
-            cm = cmp[0, e] + mm
-            h0 = cmp[1, e] + mm * cx
-            h1 = cmp[2, e] + mm * cy
-            h2 = cmp[3, e] + mm * cz
-            Ixx = cmp[4, e] + (Ii[0, e] + mm * (cc - cx * cx))
-            Ixy = cmp[5, e] + (Ii[1, e] + mm * (0.0 - cx * cy))
-            Ixz = cmp[6, e] + (Ii[2, e] + mm * (0.0 - cx * cz))
-            Iyy = cmp[7, e] + (Ii[3, e] + mm * (cc - cy * cy))
-            Iyz = cmp[8, e] + (Ii[4, e] + mm * (0.0 - cy * cz))
-            Izz = cmp[9, e] + (Ii[5, e] + mm * (cc - cz * cz))
-            cmp[0, e], cmp[1, e], cmp[2, e], cmp[3, e] = cm, h0, h1, h2
-            cmp[4, e], cmp[5, e], cmp[6, e], cmp[7, e], cmp[8, e], cmp[9, e] = Ixx, Ixy, Ixz, Iyy, Iyz, Izz
-            # Joint type by exact 0/1 weights, not a branch: a branch here kept LLVM from
-            # vectorising this loop (measured 3x slower).
-            z0, z1, z2, e0, e1, e2 = zi[0, e], zi[1, e], zi[2, e], ei[0, e], ei[1, e], ei[2, e]
+            cm = W[K2 + e] + mm
+            h0 = W[K2 + L + e] + mm * cx
+            h1 = W[K2 + 2 * L + e] + mm * cy
+            h2 = W[K2 + 3 * L + e] + mm * cz
+            Ixx = W[K2 + 4 * L + e] + (W[Ib + e] + mm * (cc - cx * cx))
+            Ixy = W[K2 + 5 * L + e] + (W[Ib + L + e] + mm * (0.0 - cx * cy))
+            Ixz = W[K2 + 6 * L + e] + (W[Ib + 2 * L + e] + mm * (0.0 - cx * cz))
+            Iyy = W[K2 + 7 * L + e] + (W[Ib + 3 * L + e] + mm * (cc - cy * cy))
+            Iyz = W[K2 + 8 * L + e] + (W[Ib + 4 * L + e] + mm * (0.0 - cy * cz))
+            Izz = W[K2 + 9 * L + e] + (W[Ib + 5 * L + e] + mm * (cc - cz * cz))
+            W[K1 + e], W[K1 + L + e], W[K1 + 2 * L + e], W[K1 + 3 * L + e] = cm, h0, h1, h2
+            W[K1 + 4 * L + e], W[K1 + 5 * L + e], W[K1 + 6 * L + e] = Ixx, Ixy, Ixz
+            W[K1 + 7 * L + e], W[K1 + 8 * L + e], W[K1 + 9 * L + e] = Iyy, Iyz, Izz
+            # Joint type by exact 0/1 weights, not a branch (vectorisable).
+            z0, z1, z2 = W[b1 + Y.Z + e], W[b1 + Y.Z + L + e], W[b1 + Y.Z + 2 * L + e]
+            e0, e1, e2 = W[b1 + Y.EZ + e], W[b1 + Y.EZ + L + e], W[b1 + Y.EZ + 2 * L + e]
             s0, s1, s2 = z0 * rv, z1 * rv, z2 * rv
             v0, v1, v2 = z0 * pw + e0 * rv, z1 * pw + e1 * rv, z2 * pw + e2 * rv
             a0, a1, a2 = _cross(h0, h1, h2, v0, v1, v2)
-            HL[0, e] = Ixx * s0 + Ixy * s1 + Ixz * s2 + a0
-            HL[1, e] = Ixy * s0 + Iyy * s1 + Iyz * s2 + a1
-            HL[2, e] = Ixz * s0 + Iyz * s1 + Izz * s2 + a2
-            b0, b1, b2 = _cross(h0, h1, h2, s0, s1, s2)
-            HL[3, e] = cm * v0 - b0
-            HL[4, e] = cm * v1 - b1
-            HL[5, e] = cm * v2 - b2
+            W[H + e] = Ixx * s0 + Ixy * s1 + Ixz * s2 + a0
+            W[H + L + e] = Ixy * s0 + Iyy * s1 + Iyz * s2 + a1
+            W[H + 2 * L + e] = Ixz * s0 + Iyz * s1 + Izz * s2 + a2
+            b0_, b1_, b2_ = _cross(h0, h1, h2, s0, s1, s2)
+            W[H + 3 * L + e] = cm * v0 - b0_
+            W[H + 4 * L + e] = cm * v1 - b1_
+            W[H + 5 * L + e] = cm * v2 - b2_
         for j in range(i + 1):
-            zj, ej, Mij = z[j], ez[j], M[i, j]
+            bj = (j + 1) * SL
+            Mij = b1 + Y.M + j * L
             if geo[j, 6] > 0.5:
                 for e in range(L):
-                    Mij[e] = zj[0, e] * HL[3, e] + zj[1, e] * HL[4, e] + zj[2, e] * HL[5, e]
+                    W[Mij + e] = (W[bj + Y.Z + e] * W[H + 3 * L + e] + W[bj + Y.Z + L + e] * W[H + 4 * L + e]
+                                  + W[bj + Y.Z + 2 * L + e] * W[H + 5 * L + e])
             else:
                 for e in range(L):
-                    Mij[e] = (zj[0, e] * HL[0, e] + zj[1, e] * HL[1, e] + zj[2, e] * HL[2, e]
-                              + ej[0, e] * HL[3, e] + ej[1, e] * HL[4, e] + ej[2, e] * HL[5, e])
-        Mii, moi = M[i, i], motor[i]
+                    W[Mij + e] = (W[bj + Y.Z + e] * W[H + e] + W[bj + Y.Z + L + e] * W[H + L + e]
+                                  + W[bj + Y.Z + 2 * L + e] * W[H + 2 * L + e]
+                                  + W[bj + Y.EZ + e] * W[H + 3 * L + e]
+                                  + W[bj + Y.EZ + L + e] * W[H + 4 * L + e]
+                                  + W[bj + Y.EZ + 2 * L + e] * W[H + 5 * L + e])
+        Mii = b1 + Y.M + i * L
         for e in range(L):
-            Mii[e] += moi[e]
+            W[Mii + e] += W[b1 + fmot + e]
 
 
 @nb.njit(inline="always", fastmath=_FM, error_model="numpy")
-def _chol_solve(M, b, x, Lm, Di, s):
-    """Solve M x = b per lane (M lower triangle); non-SPD lanes give NaN.
+def _chol_solve(W, Y, fb, fx):
+    """Solve M x = b per lane (M lower triangle, field M); non-SPD lanes give NaN.
 
-    Di (n, L) holds the reciprocal diagonal of the factor: one division per
-    column instead of one per element (divisions dominate a SIMD Cholesky).
+    The factor goes to field LM, its reciprocal diagonal to DI (one division per
+    column, not per element).  Sums accumulate in the output element itself, so
+    every loop reads and writes records only.
     """
-    n = b.shape[0]
-    L = b.shape[1]
+    L, SL, n = Y.L, Y.SL, Y.n
     for j in range(n):
+        bj = (j + 1) * SL
+        Ljj = bj + Y.LM + j * L
         for e in range(L):
-            s[e] = M[j, j, e]
+            W[Ljj + e] = W[bj + Y.M + j * L + e]
         for k in range(j):
+            Ljk = bj + Y.LM + k * L
             for e in range(L):
-                s[e] -= Lm[j, k, e] * Lm[j, k, e]
+                W[Ljj + e] -= W[Ljk + e] * W[Ljk + e]
         for e in range(L):
-            v = s[e]
-            Di[j, e] = 1.0 / np.sqrt(v) if v > 0.0 else np.nan
+            v = W[Ljj + e]
+            W[bj + Y.DI + e] = 1.0 / np.sqrt(v) if v > 0.0 else np.nan
         for i in range(j + 1, n):
+            bi = (i + 1) * SL
+            Lij = bi + Y.LM + j * L
             for e in range(L):
-                s[e] = M[i, j, e]
+                W[Lij + e] = W[bi + Y.M + j * L + e]
             for k in range(j):
                 for e in range(L):
-                    s[e] -= Lm[i, k, e] * Lm[j, k, e]
+                    W[Lij + e] -= W[bi + Y.LM + k * L + e] * W[bj + Y.LM + k * L + e]
             for e in range(L):
-                Lm[i, j, e] = s[e] * Di[j, e]
+                W[Lij + e] *= W[bj + Y.DI + e]
     for i in range(n):                          # forward
+        bi = (i + 1) * SL
         for e in range(L):
-            s[e] = b[i, e]
+            W[bi + fx + e] = W[bi + fb + e]
         for k in range(i):
+            bk = (k + 1) * SL
             for e in range(L):
-                s[e] -= Lm[i, k, e] * x[k, e]
+                W[bi + fx + e] -= W[bi + Y.LM + k * L + e] * W[bk + fx + e]
         for e in range(L):
-            x[i, e] = s[e] * Di[i, e]
+            W[bi + fx + e] *= W[bi + Y.DI + e]
     for i in range(n - 1, -1, -1):              # backward
-        for e in range(L):
-            s[e] = x[i, e]
+        bi = (i + 1) * SL
         for k in range(i + 1, n):
+            bk = (k + 1) * SL
             for e in range(L):
-                s[e] -= Lm[k, i, e] * x[k, e]
+                W[bi + fx + e] -= W[bk + Y.LM + i * L + e] * W[bk + fx + e]
         for e in range(L):
-            x[i, e] = s[e] * Di[i, e]
+            W[bi + fx + e] *= W[bi + Y.DI + e]
 
 
 @nb.njit(inline="always", fastmath=_FM, error_model="numpy")
@@ -374,69 +450,98 @@ def _sign(v):
     return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
 
 
+@nb.njit(inline="always", fastmath=_FM, error_model="numpy")
+def _control(W, geo, gravity, Y, share, fcomp, ctype, tlim):
+    """Joint computed torque / PD (+ gravity) at the measured state into field TAU, clipped.
+
+    Runs after the plant's stage-0 dynamics: when the controller's inertials are
+    the plant's, computed torque is ``BIAS + M v`` (RNEA(q, qd, v) = RNEA(q, qd, 0)
+    + M(q) v, motor inertia on M's diagonal) with no second Newton-Euler pass.
+    """
+    n, L, SL = Y.n, Y.L, Y.SL
+    pre = share and ctype == _CT
+    for i in range(n):
+        bi = (i + 1) * SL
+        for e in range(L):
+            if ctype == _CT:
+                W[bi + Y.V + e] = W[bi + Y.RQDD + e] \
+                    + W[bi + Y.KD + e] * (W[bi + Y.RQD + e] - W[bi + Y.QD + e]) \
+                    + W[bi + Y.KP + e] * (W[bi + Y.RQ + e] - W[bi + Y.Q + e])
+                W[bi + Y.VQ + e] = W[bi + Y.QD + e]
+            else:
+                W[bi + Y.V + e] = 0.0
+                W[bi + Y.VQ + e] = 0.0
+    if pre:
+        for i in range(n):
+            bi = (i + 1) * SL
+            for e in range(L):
+                W[bi + Y.TC + e] = W[bi + Y.BIAS + e]
+            for j in range(i + 1):
+                bj = (j + 1) * SL
+                for e in range(L):
+                    W[bi + Y.TC + e] += W[bi + Y.M + j * L + e] * W[bj + Y.V + e]
+            for j in range(i + 1, n):
+                bj = (j + 1) * SL
+                for e in range(L):
+                    W[bi + Y.TC + e] += W[bj + Y.M + i * L + e] * W[bj + Y.V + e]
+    elif ctype != _PD:
+        # The controller's own model: computed torque RNEA(q, qd, v) or gravity RNEA(q, 0, 0).
+        _bodies(W, Y, Y.CCOM, Y.CI, Y.CC, Y.IWC)
+        _rnea(W, geo, gravity, Y, Y.CC, Y.IWC, Y.CM, Y.VQ, Y.V, Y.TC)
+    for i in range(n):
+        bi = (i + 1) * SL
+        tl = tlim[i]
+        for e in range(L):
+            if ctype == _CT:
+                t_ = W[bi + Y.TC + e]
+                if not pre:
+                    t_ += W[bi + Y.CMOT + e] * W[bi + Y.V + e]
+                if fcomp:
+                    qd_ = W[bi + Y.QD + e]
+                    t_ += W[bi + Y.CVIS + e] * qd_ + W[bi + Y.CCOU + e] * _sign(qd_)
+            else:
+                t_ = W[bi + Y.KP + e] * (W[bi + Y.RQ + e] - W[bi + Y.Q + e]) \
+                    + W[bi + Y.KD + e] * (W[bi + Y.RQD + e] - W[bi + Y.QD + e])
+                if ctype == _PD_G:
+                    t_ += W[bi + Y.TC + e]
+            W[bi + Y.TAU + e] = tl if t_ > tl else (-tl if t_ < -tl else t_)
+
+
 # ---------------------------------------------------------------------------
 # One block of LANES episodes over nsteps plant steps
 # ---------------------------------------------------------------------------
-@nb.njit(cache=True, fastmath=_FM, error_model="numpy")
-def _block(b0, k0, nsteps, N, x, geo, mdh, base, gravity,
-           pm, pcom, pIc, pmot, pvis, pcou, pfric,
-           cm, ccom, cIc, cmot, cvis, ccou, share, fcomp, ctype, Kp, Kd, tlim,
-           rq, rqd, rqdd, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status):
-    n = geo.shape[0]
-    L = LANES
+@nb.njit(inline="always", fastmath=_FM, error_model="numpy")
+def _block(W, eb, alive, fl, Y, b0, k0, nsteps, N, x, geo, mdh, gravity, pin, pfric, cin,
+           share, fcomp, ctype, Kp, Kd, tlim, refs, dt, log_every, qd_bound, logs, status):
+    # (At most 30 arguments: CPython passes more as *args, which Numba cannot inline.)
+    n, L, SL = Y.n, Y.L, Y.SL
+    pm, pcom, pIc, pmot, pvis, pcou = pin
+    cm, ccom, cIc, cmot, cvis, ccou = cin
+    rq, rqd, rqdd = refs
+    Lq, Lqd, Lqdd, Ltau = logs
     B = x.shape[0]
     Bp, Bc, Br = pm.shape[0], cm.shape[0], rq.shape[1]
     # -- per-lane parameters (lanes past B repeat the block's last episode)
-    eb = np.empty(L, np.int64)
     for l in range(L):
         eb[l] = min(b0 + l, B - 1)
     nv = min(L, B - b0)
-    P_m, P_mot, P_vis, P_cou = np.empty((n, L)), np.empty((n, L)), np.empty((n, L)), np.empty((n, L))
-    C_m, C_mot, C_vis, C_cou = np.empty((n, L)), np.empty((n, L)), np.empty((n, L)), np.empty((n, L))
-    P_com, C_com = np.empty((n, 3, L)), np.empty((n, 3, L))
-    P_I, C_I = np.empty((n, 9, L)), np.empty((n, 9, L))
-    kp, kd = np.empty((n, L)), np.empty((n, L))
     for l in range(L):
         b = eb[l]
         ip, ic = min(b, Bp - 1), min(b, Bc - 1)
         for i in range(n):
-            P_m[i, l], P_mot[i, l], P_vis[i, l], P_cou[i, l] = pm[ip, i], pmot[ip, i], pvis[ip, i], pcou[ip, i]
-            C_m[i, l], C_mot[i, l], C_vis[i, l], C_cou[i, l] = cm[ic, i], cmot[ic, i], cvis[ic, i], ccou[ic, i]
-            kp[i, l], kd[i, l] = Kp[b, i], Kd[b, i]
-            for r in range(3):
-                P_com[i, r, l] = pcom[ip, i, r]
-                C_com[i, r, l] = ccom[ic, i, r]
+            r = (i + 1) * SL + l
+            W[r + Y.PM], W[r + Y.PMOT], W[r + Y.PVIS], W[r + Y.PCOU] = pm[ip, i], pmot[ip, i], pvis[ip, i], pcou[ip, i]
+            W[r + Y.CM], W[r + Y.CMOT], W[r + Y.CVIS], W[r + Y.CCOU] = cm[ic, i], cmot[ic, i], cvis[ic, i], ccou[ic, i]
+            W[r + Y.KP], W[r + Y.KD] = Kp[b, i], Kd[b, i]
+            for a in range(3):
+                W[r + Y.PCOM + a * L] = pcom[ip, i, a]
+                W[r + Y.CCOM + a * L] = ccom[ic, i, a]
                 for s_ in range(3):
-                    P_I[i, 3 * r + s_, l] = pIc[ip, i, r, s_]
-                    C_I[i, 3 * r + s_, l] = cIc[ic, i, r, s_]
-    # -- work arrays
-    R, P = np.empty((n + 1, 9, L)), np.empty((n + 1, 3, L))
-    for l in range(L):
-        for r in range(3):
-            P[0, r, l] = base[r, 3]
-            for s_ in range(3):
-                R[0, 3 * r + s_, l] = base[r, s_]
-    z, o, ez = np.empty((n, 3, L)), np.empty((n, 3, L)), np.empty((n, 3, L))
-    c, Iw = np.empty((n, 3, L)), np.empty((n, 6, L))
-    cc_, Iwc = np.empty((n, 3, L)), np.empty((n, 6, L))
-    ct, st, dd, sv = np.empty(L), np.empty(L), np.empty(L), np.empty(L)
-    w, al, ap = np.empty((3, L)), np.empty((3, L)), np.empty((3, L))
-    F, Nn, fo = np.empty((n, 3, L)), np.empty((n, 3, L)), np.empty((6, L))
-    cmp, HL = np.empty((10, L)), np.empty((6, L))
-    M, Lm, Di = np.empty((n, n, L)), np.empty((n, n, L)), np.empty((n, L))
-    zero = np.zeros((n, L))
-    bias = np.empty((n, L))
-    q, qd, tau, rhs, v = np.empty((n, L)), np.empty((n, L)), np.empty((n, L)), np.empty((n, L)), np.empty((n, L))
-    k1v, k2v, k3v, k4v = np.empty((n, L)), np.empty((n, L)), np.empty((n, L)), np.empty((n, L))
-    yq, yv, k2q, k3q, k4q = np.empty((n, L)), np.empty((n, L)), np.empty((n, L)), np.empty((n, L)), np.empty((n, L))
-    rqb, rqdb, rqddb = np.empty((n, L)), np.empty((n, L)), np.empty((n, L))
-    alive = np.empty(L, np.bool_)
-    for l in range(L):
-        b = eb[l]
+                    W[r + Y.PI + (3 * a + s_) * L] = pIc[ip, i, a, s_]
+                    W[r + Y.CI + (3 * a + s_) * L] = cIc[ic, i, a, s_]
+            W[r + Y.Q] = x[b, i]
+            W[r + Y.QD] = x[b, n + i]
         alive[l] = l < nv and status[b] < 0
-        for i in range(n):
-            q[i, l] = x[b, i]
-            qd[i, l] = x[b, n + i]
     h2 = 0.5 * dt
     h6 = dt / 6.0
     for s in range(nsteps):
@@ -446,27 +551,27 @@ def _block(b0, k0, nsteps, N, x, geo, mdh, base, gravity,
         # -- divergence checks (per lane; a diverged lane is frozen)
         # Lane flags in vector loops first (x - x == 0 exactly when x is finite).
         for e in range(L):
-            ct[e] = 0.0                 # max |qd|
-            st[e] = 1.0                 # 1: all finite
+            fl[0, e] = 0.0                 # max |qd|
+            fl[1, e] = 1.0                 # 1: all finite
         for i in range(n):
+            bi = (i + 1) * SL
             for e in range(L):
-                a_, b_ = q[i, e], qd[i, e]
+                a_, b_ = W[bi + Y.Q + e], W[bi + Y.QD + e]
                 fin = (a_ - a_ == 0.0) & (b_ - b_ == 0.0)
-                st[e] = st[e] if fin else 0.0
+                fl[1, e] = fl[1, e] if fin else 0.0
                 ab = abs(b_)
-                ct[e] = ab if ab > ct[e] else ct[e]
+                fl[0, e] = ab if ab > fl[0, e] else fl[0, e]
         nalive = 0
         for l in range(L):
             if alive[l]:
-                bad = st[l] == 0.0
-                vmax = ct[l]
+                bad = fl[1, l] == 0.0
                 b = eb[l]
-                if bad or vmax > qd_bound:
+                if bad or fl[0, l] > qd_bound:
                     status[b] = 2 * k + (0 if bad else 1)
                     alive[l] = False
                     for i in range(n):
-                        x[b, i] = q[i, l]
-                        x[b, n + i] = qd[i, l]
+                        x[b, i] = W[(i + 1) * SL + Y.Q + l]
+                        x[b, n + i] = W[(i + 1) * SL + Y.QD + l]
                 else:
                     nalive += 1
         if nalive == 0:
@@ -475,180 +580,177 @@ def _block(b0, k0, nsteps, N, x, geo, mdh, base, gravity,
         for l in range(L):
             ir = min(eb[l], Br - 1)
             for i in range(n):
-                rqb[i, l] = rq[s, ir, i]
-                rqdb[i, l] = rqd[s, ir, i]
-                rqddb[i, l] = rqdd[s, ir, i]
-        # -- kinematics at the measured (= true) state: shared by the controller and stage 1
-        _kin(q, geo, mdh, R, P, z, o, ez, ct, st, dd)
-        _bodies(R, P, P_com, P_I, c, Iw)
-        # -- controller
-        pre = share and ctype == _CT
-        if pre:
-            # Same inertials: the controller's inverse dynamics at the measured state is
-            # the plant's stage-1 bias plus M v (RNEA(q, qd, v) = RNEA(q, qd, 0) + M(q) v,
-            # motor inertia on M's diagonal), so M and the bias are computed once.
-            _rnea(geo, gravity, P, z, o, c, Iw, P_m, qd, zero, w, al, ap, F, Nn, fo, bias)
-            _crba(geo, z, ez, c, Iw, P_m, P_mot, cmp, HL, M)
-            for i in range(n):
-                for e in range(L):
-                    v[i, e] = rqddb[i, e] + kd[i, e] * (rqdb[i, e] - qd[i, e]) \
-                        + kp[i, e] * (rqb[i, e] - q[i, e])
-            for i in range(n):
-                for e in range(L):
-                    tau[i, e] = bias[i, e]
-                for j in range(i + 1):
-                    Mij, vj = M[i, j], v[j]
-                    for e in range(L):
-                        tau[i, e] += Mij[e] * vj[e]
-                for j in range(i + 1, n):
-                    Mji, vj = M[j, i], v[j]
-                    for e in range(L):
-                        tau[i, e] += Mji[e] * vj[e]
-                if fcomp:
-                    for e in range(L):
-                        tau[i, e] += C_vis[i, e] * qd[i, e] + C_cou[i, e] * _sign(qd[i, e])
-        elif ctype == _CT:
-            for i in range(n):
-                for e in range(L):
-                    v[i, e] = rqddb[i, e] + kd[i, e] * (rqdb[i, e] - qd[i, e]) \
-                        + kp[i, e] * (rqb[i, e] - q[i, e])
-            if share:
-                _rnea(geo, gravity, P, z, o, c, Iw, C_m, qd, v, w, al, ap, F, Nn, fo, tau)
-            else:
-                _bodies(R, P, C_com, C_I, cc_, Iwc)
-                _rnea(geo, gravity, P, z, o, cc_, Iwc, C_m, qd, v, w, al, ap, F, Nn, fo, tau)
-            for i in range(n):
-                for e in range(L):
-                    t_ = tau[i, e] + C_mot[i, e] * v[i, e]
-                    if fcomp:
-                        t_ += C_vis[i, e] * qd[i, e] + C_cou[i, e] * _sign(qd[i, e])
-                    tau[i, e] = t_
-        else:
-            if ctype == _PD_G:
-                if share:
-                    _rnea(geo, gravity, P, z, o, c, Iw, C_m, zero, zero, w, al, ap, F, Nn, fo, rhs)
-                else:
-                    _bodies(R, P, C_com, C_I, cc_, Iwc)
-                    _rnea(geo, gravity, P, z, o, cc_, Iwc, C_m, zero, zero, w, al, ap, F, Nn, fo, rhs)
-            for i in range(n):
-                for e in range(L):
-                    t_ = kp[i, e] * (rqb[i, e] - q[i, e]) + kd[i, e] * (rqdb[i, e] - qd[i, e])
-                    if ctype == _PD_G:
-                        t_ += rhs[i, e]
-                    tau[i, e] = t_
+                r = (i + 1) * SL + l
+                W[r + Y.RQ] = rq[s, ir, i]
+                W[r + Y.RQD] = rqd[s, ir, i]
+                W[r + Y.RQDD] = rqdd[s, ir, i]
         for i in range(n):
-            tl = tlim[i]
+            bi = (i + 1) * SL
             for e in range(L):
-                t_ = tau[i, e]
-                tau[i, e] = tl if t_ > tl else (-tl if t_ < -tl else t_)
-        # -- RK4: four forward dynamics with the torque held
+                W[bi + Y.YQ + e] = W[bi + Y.Q + e]
+                W[bi + Y.YV + e] = W[bi + Y.QD + e]
+        # -- RK4: four forward dynamics with the torque held; stage input in YQ / YV.
+        # Stage 0 is at the measured (= true) state, so the controller runs inside it,
+        # after the plant's frames, bias torque and mass matrix, and may reuse them.
         for stage in range(4):
+            _kin(W, geo, mdh, Y)
+            _bodies(W, Y, Y.PCOM, Y.PI, Y.C, Y.IW)
+            _rnea(W, geo, gravity, Y, Y.C, Y.IW, Y.PM, Y.YV, Y.ZERO, Y.BIAS)
+            _crba(W, geo, Y, Y.C, Y.IW, Y.PM, Y.PMOT)
             if stage == 0:
-                sq, sqd, kv = q, qd, k1v
-            elif stage == 1:
-                sq, sqd, kv = yq, yv, k2v
-            elif stage == 2:
-                sq, sqd, kv = yq, yv, k3v
-            else:
-                sq, sqd, kv = yq, yv, k4v
-            if stage > 0:
-                _kin(sq, geo, mdh, R, P, z, o, ez, ct, st, dd)
-                _bodies(R, P, P_com, P_I, c, Iw)
-            if not (pre and stage == 0):
-                _rnea(geo, gravity, P, z, o, c, Iw, P_m, sqd, zero, w, al, ap, F, Nn, fo, bias)
+                _control(W, geo, gravity, Y, share, fcomp, ctype, tlim)
             for i in range(n):
+                bi = (i + 1) * SL
                 for e in range(L):
-                    t_ = tau[i, e] - bias[i, e]
+                    t_ = W[bi + Y.TAU + e] - W[bi + Y.BIAS + e]
                     if pfric:
-                        t_ -= P_vis[i, e] * sqd[i, e] + P_cou[i, e] * _sign(sqd[i, e])
-                    rhs[i, e] = t_
-            if not (pre and stage == 0):
-                _crba(geo, z, ez, c, Iw, P_m, P_mot, cmp, HL, M)
-            _chol_solve(M, rhs, kv, Lm, Di, sv)
+                        sv = W[bi + Y.YV + e]
+                        t_ -= W[bi + Y.PVIS + e] * sv + W[bi + Y.PCOU + e] * _sign(sv)
+                    W[bi + Y.RHS + e] = t_
+            _chol_solve(W, Y, Y.RHS, Y.KS)
             if stage == 0:
                 for e in range(L):
-                    st[e] = 1.0
+                    fl[1, e] = 1.0
                 for i in range(n):
+                    bi = (i + 1) * SL
                     for e in range(L):
-                        a_ = k1v[i, e]
-                        st[e] = st[e] if a_ - a_ == 0.0 else 0.0
+                        a_ = W[bi + Y.KS + e]
+                        W[bi + Y.K1 + e] = a_
+                        fl[1, e] = fl[1, e] if a_ - a_ == 0.0 else 0.0
                 for l in range(L):
                     if alive[l]:
-                        if st[l] == 0.0:
+                        if fl[1, l] == 0.0:
                             b = eb[l]
                             status[b] = 2 * k
                             alive[l] = False
                             for i in range(n):
-                                x[b, i] = q[i, l]
-                                x[b, n + i] = qd[i, l]
+                                x[b, i] = W[(i + 1) * SL + Y.Q + l]
+                                x[b, n + i] = W[(i + 1) * SL + Y.QD + l]
                 if k % log_every == 0:
                     li = k // log_every
                     for l in range(nv):
                         if alive[l]:
                             b = eb[l]
                             for i in range(n):
-                                Lq[li, b, i] = q[i, l]
-                                Lqd[li, b, i] = qd[i, l]
-                                Lqdd[li, b, i] = k1v[i, l]
-                                Ltau[li, b, i] = tau[i, l]
+                                r = (i + 1) * SL + l
+                                Lq[li, b, i] = W[r + Y.Q]
+                                Lqd[li, b, i] = W[r + Y.QD]
+                                Lqdd[li, b, i] = W[r + Y.K1]
+                                Ltau[li, b, i] = W[r + Y.TAU]
                 if k == N:
                     break
                 for i in range(n):
+                    bi = (i + 1) * SL
                     for e in range(L):
-                        yq[i, e] = q[i, e] + h2 * qd[i, e]
-                        yv[i, e] = qd[i, e] + h2 * k1v[i, e]
+                        W[bi + Y.YQ + e] = W[bi + Y.Q + e] + h2 * W[bi + Y.QD + e]
+                        W[bi + Y.YV + e] = W[bi + Y.QD + e] + h2 * W[bi + Y.K1 + e]
             elif stage == 1:
                 for i in range(n):
+                    bi = (i + 1) * SL
                     for e in range(L):
-                        k2q[i, e] = yv[i, e]
-                        yq[i, e] = q[i, e] + h2 * yv[i, e]
-                        yv[i, e] = qd[i, e] + h2 * k2v[i, e]
+                        yv = W[bi + Y.YV + e]
+                        k_ = W[bi + Y.KS + e]
+                        W[bi + Y.K2 + e] = k_
+                        W[bi + Y.K2Q + e] = yv
+                        W[bi + Y.YQ + e] = W[bi + Y.Q + e] + h2 * yv
+                        W[bi + Y.YV + e] = W[bi + Y.QD + e] + h2 * k_
             elif stage == 2:
                 for i in range(n):
+                    bi = (i + 1) * SL
                     for e in range(L):
-                        k3q[i, e] = yv[i, e]
-                        yq[i, e] = q[i, e] + dt * yv[i, e]
-                        yv[i, e] = qd[i, e] + dt * k3v[i, e]
+                        yv = W[bi + Y.YV + e]
+                        k_ = W[bi + Y.KS + e]
+                        W[bi + Y.K3 + e] = k_
+                        W[bi + Y.K3Q + e] = yv
+                        W[bi + Y.YQ + e] = W[bi + Y.Q + e] + dt * yv
+                        W[bi + Y.YV + e] = W[bi + Y.QD + e] + dt * k_
             else:
                 for i in range(n):
+                    bi = (i + 1) * SL
                     for e in range(L):
                         a_ = alive[e]
-                        q0_, qd0_ = q[i, e], qd[i, e]
-                        q1_ = q0_ + h6 * (qd0_ + 2.0 * k2q[i, e] + 2.0 * k3q[i, e] + yv[i, e])
-                        qd1_ = qd0_ + h6 * (k1v[i, e] + 2.0 * k2v[i, e] + 2.0 * k3v[i, e] + k4v[i, e])
-                        q[i, e] = q1_ if a_ else q0_
-                        qd[i, e] = qd1_ if a_ else qd0_
+                        q0_, qd0_ = W[bi + Y.Q + e], W[bi + Y.QD + e]
+                        q1_ = q0_ + h6 * (qd0_ + 2.0 * W[bi + Y.K2Q + e] + 2.0 * W[bi + Y.K3Q + e]
+                                          + W[bi + Y.YV + e])
+                        qd1_ = qd0_ + h6 * (W[bi + Y.K1 + e] + 2.0 * W[bi + Y.K2 + e]
+                                            + 2.0 * W[bi + Y.K3 + e] + W[bi + Y.KS + e])
+                        W[bi + Y.Q + e] = q1_ if a_ else q0_
+                        W[bi + Y.QD + e] = qd1_ if a_ else qd0_
         if k == N:
             break
     for l in range(nv):
         if alive[l]:
             b = eb[l]
             for i in range(n):
-                x[b, i] = q[i, l]
-                x[b, n + i] = qd[i, l]
+                x[b, i] = W[(i + 1) * SL + Y.Q + l]
+                x[b, n + i] = W[(i + 1) * SL + Y.QD + l]
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def _blocks_par(k0, nsteps, N, x, geo, mdh, base, gravity,
-                pm, pcom, pIc, pmot, pvis, pcou, pfric,
-                cm, ccom, cIc, cmot, cvis, ccou, share, fcomp, ctype, Kp, Kd, tlim,
-                rq, rqd, rqdd, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status):
-    B = x.shape[0]
-    nblk = (B + LANES - 1) // LANES
-    for j in nb.prange(nblk):
-        # A separate (non-inlined) function: its work arrays stay private to the block.
-        _block(np.int64(j) * LANES, k0, nsteps, N, x, geo, mdh, base, gravity,
-               pm, pcom, pIc, pmot, pvis, pcou, pfric,
-               cm, ccom, cIc, cmot, cvis, ccou, share, fcomp, ctype, Kp, Kd, tlim,
-               rq, rqd, rqdd, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status)
+def _make(n: int):
+    """The compiled driver for n joints: layout constants are closure constants."""
+    Y = layout(n)
+    size = Y.NR * Y.SL
+
+    @nb.njit(cache=True, nogil=True, fastmath=_FM, error_model="numpy")
+    def blocks(j0, j1, k0, nsteps, N, x, geo, mdh, base, gravity, pin, pfric, cin, share, fcomp,
+               ctype, Kp, Kd, tlim, refs, dt, log_every, qd_bound, logs, status):
+        L = Y.L
+        W = np.zeros(size)          # record n + 1 (and the unused fields) stay zero
+        for l in range(L):
+            for r in range(3):
+                W[Y.P + r * L + l] = base[r, 3]
+                for s_ in range(3):
+                    W[Y.R + (3 * r + s_) * L + l] = base[r, s_]
+        eb = np.empty(L, np.int64)
+        alive = np.empty(L, np.bool_)
+        fl = np.empty((2, L))
+        for j in range(j0, j1):
+            _block(W, eb, alive, fl, Y, j * L, k0, nsteps, N, x, geo, mdh, gravity, pin, pfric,
+                   cin, share, fcomp, ctype, Kp, Kd, tlim, refs, dt, log_every, qd_bound, logs,
+                   status)
+
+    return blocks
+
+
+_KERNELS: dict = {}
+_POOL: list = []
+
+
+def _kernel(n: int):
+    k = _KERNELS.get(n)
+    if k is None:
+        k = _KERNELS[n] = _make(n)
+    return k
+
+
+def _pool(nt: int):
+    if not _POOL or _POOL[0]._max_workers < nt:
+        if _POOL:
+            _POOL.pop().shutdown()
+        _POOL.append(ThreadPoolExecutor(nt, thread_name_prefix="armtrack-soa"))
+    return _POOL[0]
 
 
 def run_blocks(k0, nsteps, N, x, geo, mdh, base, gravity, pin, pfric, cin, share, fcomp, ctype,
                Kp, Kd, tlim, rq, rqd, rqdd, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status):
-    """One chunk of steps for all episodes, blocks of LANES in parallel.
+    """One chunk of steps for all episodes, blocks of LANES, split over Numba's thread count.
 
     ``geo`` is (n, 7) [a, cos alpha, sin alpha, d, theta, offset, prismatic];
-    the rest as in :func:`armtrack.sim._numba._chunk`.
+    the rest as in :func:`armtrack.sim._numba._chunk`.  Each thread runs a
+    contiguous range of blocks (the compiled driver releases the GIL); threads
+    write disjoint episodes of ``x``, ``status`` and the logs.
     """
-    _blocks_par(k0, nsteps, N, x, geo, mdh, base, gravity, *pin, pfric, *cin, share, fcomp, ctype,
-                Kp, Kd, tlim, rq, rqd, rqdd, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status)
+    kern = _kernel(geo.shape[0])
+    B = x.shape[0]
+    nblk = (B + LANES - 1) // LANES
+    nt = max(1, min(nb.get_num_threads(), nblk))
+    args = (k0, nsteps, N, x, geo, mdh, base, gravity, tuple(pin), pfric, tuple(cin), share, fcomp,
+            ctype, Kp, Kd, tlim, (rq, rqd, rqdd), dt, log_every, qd_bound, (Lq, Lqd, Lqdd, Ltau),
+            status)
+    if nt == 1:
+        kern(0, nblk, *args)
+        return
+    cuts = [nblk * t // nt for t in range(nt + 1)]
+    futs = [_pool(nt).submit(kern, cuts[t], cuts[t + 1], *args) for t in range(nt)]
+    for f in futs:
+        f.result()
