@@ -1,8 +1,10 @@
 """Sweep benchmark: 200 runs of the seed 002 scenario, three ways, in one run.
 
-    python benchmarks/sweep.py [--runs 200] [--batch 25] [--duration 10]
+    python benchmarks/sweep.py [--runs 200] [--batch 25] [--duration 10] [--repeats 3]
 
-1. local, 1 worker      2. local, 2 worker processes      3. Dask LocalCluster, 2 workers (loopback)
+1. local, 1 worker      2. local, 2 worker processes      3. Dask LocalCluster, 2 workers (loopback),
+with Dask's defaults and with its statistical profiler off.  Each engine runs in a fresh process
+(as ``armtrack sweep`` does), so imports and Numba cache loads count for all of them alike.
 
 The 200 runs are a grid of 20 gain pairs x 10 seeds of ``scenarios/seed002_ct.toml``.
 Runs that differ only in gains and seed share one batched simulation of
@@ -48,66 +50,106 @@ def make_sweep(tmp: Path, runs: int, duration: float) -> Path:
     return tmp / "sweep.toml"
 
 
+def child(a) -> None:
+    """Time one engine in this fresh process: nothing imported or loaded beforehand."""
+    import json
+
+    t0 = time.perf_counter()
+    from armtrack.experiments.sweep import load_sweep, run_sweep
+
+    kw = dict(batch=a.batch)
+    if a.child == "dask":
+        kw["scheduler"] = a.scheduler
+    else:
+        kw["workers"] = int(a.child)
+    rows = run_sweep(load_sweep(a.sweep), Path(a.out), **kw)
+    wall = time.perf_counter() - t0
+    assert all(r["status"] == "done" for r in rows), [r["error"] for r in rows if r["error"]][:3]
+    print(json.dumps({"runs": len(rows), "wall": wall, "compute": sum(r["seconds"] for r in rows)}))
+
+
+def timed_child(sweep: Path, out: Path, engine: str, batch: int, scheduler: str | None = None):
+    import json
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, __file__, "--child", engine, "--sweep", str(sweep), "--out", str(out),
+           "--batch", str(batch)] + (["--scheduler", scheduler] if scheduler else [])
+    r = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    d = json.loads(r.stdout.strip().splitlines()[-1])
+    return d["runs"], d["wall"], d["compute"]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", type=int, default=200)
     ap.add_argument("--batch", type=int, default=25)
     ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--repeats", type=int, default=1, help="repeat each engine; the median is reported")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
+    ap.add_argument("--sweep", help=argparse.SUPPRESS)
+    ap.add_argument("--out", help=argparse.SUPPRESS)
+    ap.add_argument("--scheduler", help=argparse.SUPPRESS)
     a = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if a.child:
+        return child(a)
+    import dask
     from distributed import LocalCluster
 
     from armtrack.experiments.sweep import load_sweep, run_sweep
 
     tmp = Path(tempfile.mkdtemp(prefix="armtrack-sweep-bench-"))
     try:
-        spec = load_sweep(make_sweep(tmp, a.runs, a.duration))
+        sweep = make_sweep(tmp, a.runs, a.duration)
+        spec = load_sweep(sweep)
         n = len(spec.seeds) * len(next(iter(spec.grid.values())))
-        res = {}
-
-        def timed(name, **kw):
-            out = tmp / name.replace(" ", "_")
-            t0 = time.perf_counter()
-            rows = run_sweep(spec, out, **kw)
-            wall = time.perf_counter() - t0
-            compute = sum(r["seconds"] for r in rows)
-            assert all(r["status"] == "done" for r in rows), [r["error"] for r in rows if r["error"]][:3]
-            res[name] = (len(rows), wall, compute, kw)
-            return rows
-
-        # Warm imports and Numba's on-disk caches once (not timed).
+        # Fill Numba's on-disk cache once (not timed).  Every engine is then timed in a
+        # fresh process, as `armtrack sweep` runs it: imports and cache loads count
+        # for all three alike (in the workers for 2 and Dask, in-process for 1).
         (tmp / "warm").mkdir()
         run_sweep(load_sweep(make_sweep(tmp / "warm", 10, 0.5)), tmp / "warm" / "out", batch=a.batch)
-        timed("local, 1 worker", workers=1, batch=a.batch)
-        timed("local, 2 workers", workers=2, batch=a.batch)
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                          dashboard_address=None) as cl:
-            timed("Dask LocalCluster, 2 workers", cluster=cl, batch=a.batch)
-        base_wall = res["local, 1 worker"][1]
+        res = {}
+        engines = [("local, 1 worker", "1", 1), ("local, 2 workers", "2", 2),
+                   ("Dask LocalCluster, 2 workers", "dask", 2),
+                   ("Dask LocalCluster, 2 workers, profiler off", "dask-noprof", 2)]
+        for rep in range(a.repeats):
+            for name, eng, _ in engines:
+                out = tmp / f"{eng}_{rep}"
+                if eng.startswith("dask"):
+                    # A fresh cluster each time (its start is not timed; its workers are
+                    # as cold as the local ones).  "profiler off": Dask's statistical
+                    # profiler samples every worker thread's stack 100 times a second,
+                    # which costs GIL-bound Python tasks like these runs.
+                    with dask.config.set({"distributed.worker.profile.enabled": eng == "dask"}), \
+                            LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                         host="127.0.0.1", dashboard_address=None) as cl:
+                        r = timed_child(sweep, out, "dask", a.batch, cl.scheduler_address)
+                else:
+                    r = timed_child(sweep, out, eng, a.batch)
+                res.setdefault(name, []).append(r)
+        med = {name: sorted(v, key=lambda t: t[1])[len(v) // 2] for name, v in res.items()}
+        base_wall = med["local, 1 worker"][1]
         rows = []
-        for name, (m, wall, compute, kw) in res.items():
-            workers = 1 if name.startswith("local, 1") else 2
+        for name, eng, workers in engines:
+            m, wall, compute = med[name]
             overhead = (wall - compute / workers) / m
             rows.append((name, m, f"{wall:.2f}", f"{m / wall:.1f}", f"{base_wall / wall:.2f}x",
                          f"{1e3 * compute / m:.1f}", f"{1e3 * overhead:.1f}"))
         # Unbatched, on a subset, to show the cost per run without batching.
         sub = max(4, a.batch)
         (tmp / "sub").mkdir()
-        spec1 = load_sweep(make_sweep(tmp / "sub", sub, a.duration))
-        t0 = time.perf_counter()
-        r1 = run_sweep(spec1, tmp / "unbatched", workers=1, batch=1)
-        wall1 = time.perf_counter() - t0
-        rows.append((f"local, 1 worker, unbatched ({len(r1)} runs)", len(r1), f"{wall1:.2f}", f"{len(r1) / wall1:.2f}",
-                     f"{(base_wall / n) / (wall1 / len(r1)):.2f}x per run", f"{1e3 * sum(r['seconds'] for r in r1) / len(r1):.1f}",
-                     f"{1e3 * (wall1 - sum(r['seconds'] for r in r1)) / len(r1):.1f}"))
+        r1, wall1, comp1 = timed_child(make_sweep(tmp / "sub", sub, a.duration), tmp / "unbatched", "1", 1)
+        rows.append((f"local, 1 worker, unbatched ({r1} runs)", r1, f"{wall1:.2f}", f"{r1 / wall1:.2f}",
+                     f"{(base_wall / n) / (wall1 / r1):.2f}x per run", f"{1e3 * comp1 / r1:.1f}",
+                     f"{1e3 * (wall1 - comp1) / r1:.1f}"))
         load = os.getloadavg()[0]
-        table(f"Sweep of {n} seed-002 runs ({a.duration:g} s each, batch {a.batch}); load average {load:.1f}",
+        table(f"Sweep of {n} seed-002 runs ({a.duration:g} s each, batch {a.batch}), each engine a fresh "
+              f"process, median of {a.repeats}; load average {load:.1f}",
               ["engine", "runs", "wall s", "runs / s", "speed-up vs 1 worker", "compute ms / run",
                "overhead ms / run"], rows)
-        two = res["local, 2 workers"][1]
-        dask = res["Dask LocalCluster, 2 workers"][1]
-        print(f"\nscaling (2 local workers): {base_wall / two:.2f}x; (LocalCluster 2 workers): {base_wall / dask:.2f}x;"
-              f" target >= 1.8x")
+        print("\nscaling vs 1 worker (target >= 1.8x): " + "; ".join(
+            f"{name}: {base_wall / med[name][1]:.2f}x" for name, _, w in engines if w == 2))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
