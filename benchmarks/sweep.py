@@ -3,7 +3,7 @@
     python benchmarks/sweep.py [--runs 200] [--batch 25] [--duration 10] [--repeats 3]
 
 1. local, 1 worker      2. local, 2 worker processes      3. Dask LocalCluster, 2 workers (loopback),
-with Dask's defaults and with its statistical profiler off.  Each engine runs in a fresh process
+with Dask's defaults and with ``armtrack.experiments.sweep.DASK_WORKER_CONFIG``.  Each engine runs in a fresh process
 (as ``armtrack sweep`` does), so imports and Numba cache loads count for all of them alike.
 
 The 200 runs are a grid of 20 gain pairs x 10 seeds of ``scenarios/seed002_ct.toml``.
@@ -97,7 +97,7 @@ def main():
     import dask
     from distributed import LocalCluster
 
-    from armtrack.experiments.sweep import load_sweep, run_sweep
+    from armtrack.experiments.sweep import DASK_WORKER_CONFIG, load_sweep, run_sweep
 
     tmp = Path(tempfile.mkdtemp(prefix="armtrack-sweep-bench-"))
     try:
@@ -112,16 +112,15 @@ def main():
         res = {}
         engines = [("local, 1 worker", "1", 1), ("local, 2 workers", "2", 2),
                    ("Dask LocalCluster, 2 workers", "dask", 2),
-                   ("Dask LocalCluster, 2 workers, profiler off", "dask-noprof", 2)]
+                   ("Dask LocalCluster, 2 workers, DASK_WORKER_CONFIG", "dask-tuned", 2)]
         for rep in range(a.repeats):
             for name, eng, _ in engines:
                 out = tmp / f"{eng}_{rep}"
                 if eng.startswith("dask"):
                     # A fresh cluster each time (its start is not timed; its workers are
-                    # as cold as the local ones).  "profiler off": Dask's statistical
-                    # profiler samples every worker thread's stack 100 times a second,
-                    # which costs GIL-bound Python tasks like these runs.
-                    with dask.config.set({"distributed.worker.profile.enabled": eng == "dask"}), \
+                    # as cold as the local ones).  "dask-tuned": armtrack's recommended worker
+                    # settings for sweeps (profiler off, slower ticks and polls).
+                    with dask.config.set(DASK_WORKER_CONFIG if eng == "dask-tuned" else {}), \
                             LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                          host="127.0.0.1", dashboard_address=None) as cl:
                         r = timed_child(sweep, out, "dask", a.batch, cl.scheduler_address)

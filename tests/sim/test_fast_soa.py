@@ -131,3 +131,32 @@ def test_auto_routes_large_batches_to_the_soa_kernel(puma, monkeypatch):
     log = simulate(puma, ComputedTorque, ComputedTorqueParams(Kp=100.0, Kd=20.0),
                    sine_ref(Q0P, 0.2, W), 0.01, q0=np.tile(Q0P, (B, 1)), log_tool=False)
     assert log.meta["fast"] and called
+
+
+def test_soa_threads_split_blocks_bit_for_bit(puma, layout):
+    """Blocks split over threads give exactly the single-thread result (disjoint episodes)."""
+    import numba
+    rng = np.random.default_rng(4)
+    q0, Kp = _batch(rng, 3 * _numba_soa.LANES + 5, 6, Q0P)
+    P = ComputedTorqueParams(Kp=Kp, Kd=20.0, friction_comp=True)
+    kw = dict(q0=q0, duration=0.02, log_tool=False)
+    layout("soa")
+    old = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        a = simulate(puma, ComputedTorque, P, sine_ref(Q0P, 0.3, W), fast=True, **kw)
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        b = simulate(puma, ComputedTorque, P, sine_ref(Q0P, 0.3, W), fast=True, **kw)
+    finally:
+        numba.set_num_threads(old)
+    for k in FIELDS:
+        np.testing.assert_array_equal(getattr(b, k), getattr(a, k))
+
+
+def test_soa_layout_fields_are_disjoint():
+    for n in (1, 2, 6, 7):
+        Y = _numba_soa.layout(n)
+        offs = sorted((getattr(Y, f), k if k > 0 else n) for f, k in _numba_soa._FIELDS)
+        for (o1, k1), (o2, _) in zip(offs, offs[1:]):
+            assert o1 + k1 * Y.L == o2          # back to back, no overlap, no gap
+        assert offs[-1][0] + offs[-1][1] * Y.L == Y.SL and Y.NR == n + 2

@@ -166,6 +166,10 @@ def sweep(sweep_file, out, workers, scheduler, resume, batch, quiet):
       armtrack sweep scenarios/sweep_seed002_gains.toml --out sweeps/gains --workers 2
       armtrack sweep sweep.toml --out sweeps/s --scheduler tcp://127.0.0.1:8786
       armtrack sweep sweep.toml --out sweeps/s --resume      # after an interruption
+
+    Dask workers for sweeps: one thread each, profiler off (see
+    armtrack.experiments.sweep.DASK_WORKER_CONFIG), e.g.
+    DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False dask worker tcp://HOST:8786 --nthreads 1
     """
     from armtrack.experiments.sweep import load_sweep, run_sweep
     from armtrack.experiments.sweep_report import write_sweep_report

@@ -15,7 +15,7 @@ inertias about the world origin) for ``M``, Cholesky solve.  Episodes run in
 parallel (``prange``); each episode's steps are sequential.  For large batches
 (``B >= SOA_MIN_B``) :func:`run` uses the struct-of-arrays kernel of
 :mod:`armtrack.sim._numba_soa` instead: the same math with episodes in SIMD
-lanes (about 7x faster per episode-step at B = 1000).
+lanes (about 11x faster per episode-step at B = 1000).
 """
 
 from __future__ import annotations
