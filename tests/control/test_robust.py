@@ -56,7 +56,7 @@ def _regulate(controller, params, robot, duration=3.0, mismatch=None, B=1):
     q_d = np.full(robot.n, 0.3)
     cr = None
     if mismatch is not None:
-        from armtrack.sim import _dyn
+        from armtrack.robot import dynamics as _dyn
         cr = _dyn.inertials_of(robot).scaled(mismatch)
     return simulate(robot, controller, params, constant_reference(q_d), duration, q0=q0, B=B,
                     plant=RigidBodyPlant(robot, friction=False, saturate=False), controller_inertials=cr,
@@ -84,7 +84,7 @@ def test_sliding_mode_converges_with_exact_model_and_bounded_with_mismatch():
     # Exact model: the error decays to the floor set by the 1 kHz zero-order hold.
     assert np.abs(run.error[-100:]).max() < 1e-4
     assert np.abs(run.error[-100:]).max() < 1e-2 * np.abs(q_knots).max()
-    from armtrack.sim import _dyn
+    from armtrack.robot import dynamics as _dyn
     wrong = _dyn.inertials_of(robot).scaled(1.3)
     run2 = simulate(robot, "sliding_mode", p, ref, 4.0, q0=q_knots[0], log_every=10, controller_inertials=wrong,
                     plant=RigidBodyPlant(robot, friction=False, saturate=False))
@@ -97,7 +97,7 @@ def test_adaptive_robust_bound_grows_and_beats_fixed_gain_under_mismatch():
     t = np.linspace(0, 5, 51)
     q_knots = np.stack([0.4 * np.sin(1.5 * t), 0.3 * np.cos(t)], -1)
     ref = joint_reference(t, q_knots)
-    from armtrack.sim import _dyn
+    from armtrack.robot import dynamics as _dyn
     wrong = _dyn.inertials_of(robot).scaled(0.6)
     kw = dict(q0=q_knots[0], log_every=10, controller_inertials=wrong,
               plant=RigidBodyPlant(robot, friction=False, saturate=False))

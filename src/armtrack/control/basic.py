@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from armtrack.control.base import Controller, Measurement, Reference, as_gain, register
-from armtrack.sim import _dyn
+from armtrack.robot import dynamics as _dyn
 
 __all__ = ["PD", "PDParams", "ComputedTorque", "ComputedTorqueParams", "JointControllerState"]
 
@@ -105,6 +105,6 @@ class ComputedTorque(Controller):
         e, ed = _errors(meas, ref)
         qdd_d = ref.qdd_d if ref.qdd_d is not None else 0.0
         v = qdd_d + state.Kd * ed + state.Kp * e
-        tau = _dyn.inverse_dynamics(state.robot, meas.q, meas.qd, v, inertials=state.inertials,
+        tau = _dyn.rnea(state.robot, meas.q, meas.qd, v, inertials=state.inertials,
                                     friction=params.friction_comp)
         return tau, state

@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from armtrack.control.base import Controller, Measurement, Reference, as_gain, register
-from armtrack.sim import _dyn
+from armtrack.robot import dynamics as _dyn
 
 __all__ = ["PID", "PIDParams", "SlidingMode", "SlidingModeParams", "ADRC", "ADRCParams",
            "ADRCVelocity", "AdaptiveRobust", "AdaptiveRobustParams", "JointAngleCompensation",

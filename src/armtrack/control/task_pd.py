@@ -44,7 +44,7 @@ from armtrack.control.base import Controller, Measurement, Reference, as_gain, r
 from armtrack.errors import InputError
 from armtrack.robot import kinematics as kin
 from armtrack.robot._kin_numba import _fk_jac_work, robot_arrays
-from armtrack.sim import _dyn
+from armtrack.robot import dynamics as _dyn
 
 __all__ = ["TaskReference", "TaskPD", "TaskPDParams", "TaskPDState", "ResolvedAcceleration",
            "ResolvedAccelerationParams", "dls_solve", "clik_kinematic_fused", "FusedResult"]
@@ -263,7 +263,7 @@ class ResolvedAcceleration(Controller):
         Jd = kin.jacobian_dot(state.robot, meas.q, meas.qd)[:, :3]
         a = a_d + state.Kp * e + state.Td * de - np.einsum("bmn,bn->bm", Jd, meas.qd)
         qdd_c = dls_solve(J, a, params.damping)
-        tau = _dyn.inverse_dynamics(state.robot, meas.q, meas.qd, qdd_c, inertials=state.inertials,
+        tau = _dyn.rnea(state.robot, meas.q, meas.qd, qdd_c, inertials=state.inertials,
                                     friction=params.friction_comp)
         return tau, state
 

@@ -550,7 +550,7 @@ def build(spec: dict, B: int | None = None) -> Scenario:
     from armtrack import trajectory as TR
     from armtrack.control.base import get_controller
     from armtrack.sim import ForceImpulse, ForceStep, KinematicPlant, PayloadStep, RigidBodyPlant, TorqueNoise
-    from armtrack.sim import _dyn
+    from armtrack.robot import dynamics as _dyn
     from armtrack.sim.reference import JointReference
 
     robot = _resolve_model(spec["robot"]["model"], None)
@@ -593,7 +593,7 @@ def build(spec: dict, B: int | None = None) -> Scenario:
 
 def _finish_build(spec, robot, fam, params, reference, task_ref, q0, qd0, B, vision):
     from armtrack.sim import ForceImpulse, ForceStep, KinematicPlant, PayloadStep, RigidBodyPlant, TorqueNoise
-    from armtrack.sim import _dyn
+    from armtrack.robot import dynamics as _dyn
 
     pl = spec["plant"]
     if pl["type"] == "rigid_body":

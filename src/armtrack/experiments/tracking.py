@@ -492,12 +492,12 @@ class PositionServo:
     @staticmethod
     def torque(params: PositionServoParams, robot, inertials, meas: Measurement, q_c, qd_c, integ, dt):
         """Returns ``(tau (b, n), new_integ (b, n))``."""
-        from armtrack.sim import _dyn
+        from armtrack.robot import dynamics as _dyn
         w = params.omega
         e = q_c - meas.q
         integ = np.clip(integ + e * dt, -params.i_limit, params.i_limit) if params.integral else integ
         v = 3 * w * w * e + 3 * w * (qd_c - meas.qd) + (w ** 3 * integ if params.integral else 0.0)
-        tau = _dyn.inverse_dynamics(robot, meas.q, meas.qd, v, inertials=inertials, friction=False)
+        tau = _dyn.rnea(robot, meas.q, meas.qd, v, inertials=inertials, friction=False)
         return tau, integ
 
 
@@ -565,7 +565,7 @@ class GroupedController(Controller):
 
     @staticmethod
     def init(params: GroupedParams, robot, B, rng, inertials=None):
-        from armtrack.sim import _dyn
+        from armtrack.robot import dynamics as _dyn
         inertials = inertials if inertials is not None else _dyn.inertials_of(robot)
         seen = np.zeros(B, int)
         states, fams = [], []

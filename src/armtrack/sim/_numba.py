@@ -51,7 +51,7 @@ def pack_inertials(robot, inertials=None, B: int = 1):
     motor, viscous, coulomb (Bi, n); Bi is 1 or B.
     """
     if inertials is None:
-        from armtrack.sim import _dyn
+        from armtrack.robot import dynamics as _dyn
         inertials = _dyn.inertials_of(robot)
     n = robot.n
     bs = tuple(inertials.batch_shape)

@@ -21,7 +21,7 @@ import numpy as np
 
 from armtrack.errors import InputError
 from armtrack.robot import kinematics as kin
-from armtrack.sim import _dyn
+from armtrack.robot import dynamics as _dyn
 
 __all__ = ["PlantEnv", "RigidBodyPlant", "KinematicPlant"]
 

@@ -30,7 +30,7 @@ import numpy as np
 from armtrack.control.base import Measurement, Reference, get_controller
 from armtrack.errors import DivergenceError, InputError
 from armtrack.robot import kinematics as kin
-from armtrack.sim import _dyn
+from armtrack.robot import dynamics as _dyn
 from armtrack.sim.disturbances import Schedule
 from armtrack.sim.integrators import get_integrator
 from armtrack.sim.plants import PlantEnv, RigidBodyPlant

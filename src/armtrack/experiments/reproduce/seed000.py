@@ -105,7 +105,7 @@ def _specs(S):
 
 def _controllers(robot, q0):
     """Baseline controller params (same nominal bandwidth 20 rad/s where the law has one)."""
-    from armtrack.sim import _dyn
+    from armtrack.robot import dynamics as _dyn
     Mii = np.einsum("ii->i", _dyn.mass_matrix(robot, q0[None])[0])
     w = 20.0
     return {
@@ -123,7 +123,8 @@ CTRL_LABEL = {"ct": "robot joint servo (PID computed torque)", "jac": "joint_ang
 
 
 def _plant(robot, payload):
-    from armtrack.sim import RigidBodyPlant, _dyn
+    from armtrack.robot import dynamics as _dyn
+    from armtrack.sim import RigidBodyPlant
     return RigidBodyPlant(robot, inertials=_dyn.inertials_of(robot).with_payload(payload))
 
 

@@ -287,7 +287,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     """Run the seed 003 reproduction; writes results.json, report.html and figures."""
     from armtrack.report.html import Report
     from armtrack.sim import KinematicPlant, RigidBodyPlant
-    from armtrack.sim import _dyn
+    from armtrack.robot import dynamics as _dyn
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
