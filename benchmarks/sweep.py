@@ -114,7 +114,9 @@ def main():
                    ("Dask LocalCluster, 2 workers", "dask", 2),
                    ("Dask LocalCluster, 2 workers, DASK_WORKER_CONFIG", "dask-tuned", 2)]
         for rep in range(a.repeats):
-            for name, eng, _ in engines:
+            # Rotate the order each repeat: the machine's speed drifts, and a fixed order
+            # would hand one engine the same slot (and bias) every time.
+            for name, eng, _ in engines[rep % len(engines):] + engines[:rep % len(engines)]:
                 out = tmp / f"{eng}_{rep}"
                 if eng.startswith("dask"):
                     # A fresh cluster each time (its start is not timed; its workers are
@@ -144,7 +146,7 @@ def main():
                      f"{1e3 * (wall1 - comp1) / r1:.1f}"))
         load = os.getloadavg()[0]
         table(f"Sweep of {n} seed-002 runs ({a.duration:g} s each, batch {a.batch}), each engine a fresh "
-              f"process, median of {a.repeats}; load average {load:.1f}",
+              f"process, median of {a.repeats} (engine order rotated); load average {load:.1f}",
               ["engine", "runs", "wall s", "runs / s", "speed-up vs 1 worker", "compute ms / run",
                "overhead ms / run"], rows)
         print("\nscaling vs 1 worker (target >= 1.8x): " + "; ".join(
