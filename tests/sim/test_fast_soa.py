@@ -160,3 +160,29 @@ def test_soa_layout_fields_are_disjoint():
         for (o1, k1), (o2, _) in zip(offs, offs[1:]):
             assert o1 + k1 * Y.L == o2          # back to back, no overlap, no gap
         assert offs[-1][0] + offs[-1][1] * Y.L == Y.SL and Y.NR == n + 2
+
+
+def test_soa_pool_survives_fork(puma, layout):
+    """simulate in a forked child after the parent used the thread pool (no hang)."""
+    import multiprocessing as mp
+    import numba
+    if numba.get_num_threads() < 2 or "fork" not in mp.get_all_start_methods():
+        pytest.skip("needs 2 threads and fork")
+    layout("soa")
+    q0 = np.tile(Q0P, (2 * _numba_soa.LANES, 1))
+    args = (puma, ComputedTorque, ComputedTorqueParams(Kp=100.0, Kd=20.0), sine_ref(Q0P, 0.2, W), 0.005)
+    a = simulate(*args, q0=q0, log_tool=False)             # creates the pool here
+    ctx = mp.get_context("fork")
+    with ctx.Pool(1) as p:
+        q_child = p.apply_async(_child_sim, (q0,)).get(timeout=120)
+    np.testing.assert_array_equal(q_child, a.q)
+
+
+def _child_sim(q0):
+    from armtrack.robot.io import load_zoo
+    from armtrack.sim import _numba
+    _numba.SOA_MIN_B = 1
+    puma = load_zoo("puma560")
+    log = simulate(puma, ComputedTorque, ComputedTorqueParams(Kp=100.0, Kd=20.0), sine_ref(Q0P, 0.2, W),
+                   0.005, q0=q0, log_tool=False)
+    return log.q

@@ -32,6 +32,7 @@ vectorisation.  Beyond ``1e5`` rad the kernel falls back to ``np.sin`` /
 
 from __future__ import annotations
 
+import os
 from collections import namedtuple
 from concurrent.futures import ThreadPoolExecutor
 
@@ -714,6 +715,9 @@ def _make(n: int):
 
 _KERNELS: dict = {}
 _POOL: list = []
+# A forked child has none of the parent's pool threads: drop the pool there (a
+# stale executor would queue work that no thread ever runs).
+os.register_at_fork(after_in_child=_POOL.clear)
 
 
 def _kernel(n: int):
