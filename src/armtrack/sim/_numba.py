@@ -24,6 +24,7 @@ import numpy as np
 import numba as nb
 
 from armtrack.errors import DivergenceError, InputError
+from armtrack.robot._dynamics_numba import _chol_solve
 
 __all__ = ["can_use", "run", "pack_geometry", "pack_inertials", "rnea_nb", "mass_matrix_nb",
            "forward_dynamics_nb"]
@@ -273,38 +274,6 @@ def _crba_k(geo, z, o, c, Iw, m, motor, M):
 
 
 @nb.njit(cache=True)
-def _chol_solve(M, b, x):
-    n = b.shape[0]
-    Lm = np.empty((n, n))
-    for j in range(n):
-        s = M[j, j]
-        for k in range(j):
-            s -= Lm[j, k] * Lm[j, k]
-        if not s > 0.0:
-            for i in range(n):
-                x[i] = np.nan
-            return
-        d = np.sqrt(s)
-        Lm[j, j] = d
-        for i in range(j + 1, n):
-            s = M[i, j]
-            for k in range(j):
-                s -= Lm[i, k] * Lm[j, k]
-            Lm[i, j] = s / d
-    y = np.empty(n)
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= Lm[i, k] * y[k]
-        y[i] = s / Lm[i, i]
-    for i in range(n - 1, -1, -1):
-        s = y[i]
-        for k in range(i + 1, n):
-            s -= Lm[k, i] * x[k]
-        x[i] = s / Lm[i, i]
-
-
-@nb.njit(cache=True)
 def _fd(geo, mdh, base, gravity, m, com, Icom, motor, visc, coul, friction, q, qd, tau, qdd,
         R, p, z, o, c, Iw, M, tmp):
     n = q.shape[0]
@@ -317,7 +286,11 @@ def _fd(geo, mdh, base, gravity, m, com, Icom, motor, visc, coul, friction, q, q
         if friction:
             tmp[i] -= visc[i] * qd[i] + coul[i] * np.sign(qd[i])
     _crba_k(geo, z, o, c, Iw, m, motor, M)
-    _chol_solve(M, tmp, qdd)
+    for i in range(n):
+        qdd[i] = tmp[i]
+    if not _chol_solve(M, qdd, n):          # M (a workspace) is factored in place
+        for i in range(n):
+            qdd[i] = np.nan                 # not PD: reported as divergence
 
 
 # ---------------------------------------------------------------------------

@@ -714,10 +714,10 @@ def _make(n: int):
 
 
 _KERNELS: dict = {}
-_POOL: list = []
-# A forked child has none of the parent's pool threads: drop the pool there (a
+_POOLS: dict = {}            # thread count -> ThreadPoolExecutor
+# A forked child has none of the parent's pool threads: drop the pools there (a
 # stale executor would queue work that no thread ever runs).
-os.register_at_fork(after_in_child=_POOL.clear)
+os.register_at_fork(after_in_child=_POOLS.clear)
 
 
 def _kernel(n: int):
@@ -727,12 +727,11 @@ def _kernel(n: int):
     return k
 
 
-def _pool(nt: int):
-    if not _POOL or _POOL[0]._max_workers < nt:
-        if _POOL:
-            _POOL.pop().shutdown()
-        _POOL.append(ThreadPoolExecutor(nt, thread_name_prefix="armtrack-soa"))
-    return _POOL[0]
+def _pool(nt: int) -> ThreadPoolExecutor:
+    p = _POOLS.get(nt)
+    if p is None:
+        p = _POOLS[nt] = ThreadPoolExecutor(nt, thread_name_prefix="armtrack-soa")
+    return p
 
 
 def run_blocks(k0, nsteps, N, x, geo, mdh, base, gravity, pin, pfric, cin, share, fcomp, ctype,
