@@ -55,14 +55,13 @@ def child(a) -> None:
     import json
 
     t0 = time.perf_counter()
-    from armtrack.experiments.sweep import load_sweep, run_sweep
+    from armtrack.experiments.sweep import load_sweep, run_sweep, start_engine
 
-    kw = dict(batch=a.batch)
-    if a.child == "dask":
-        kw["scheduler"] = a.scheduler
-    else:
-        kw["workers"] = int(a.child)
-    rows = run_sweep(load_sweep(a.sweep), Path(a.out), **kw)
+    kw = {"scheduler": a.scheduler} if a.child == "dask" else {"workers": int(a.child)}
+    # In the order `armtrack sweep` does it: workers first, so they start up while
+    # the sweep file is read and checked.
+    with start_engine(**kw) as engine:
+        rows = run_sweep(load_sweep(a.sweep), Path(a.out), batch=a.batch, engine=engine)
     wall = time.perf_counter() - t0
     assert all(r["status"] == "done" for r in rows), [r["error"] for r in rows if r["error"]][:3]
     print(json.dumps({"runs": len(rows), "wall": wall, "compute": sum(r["seconds"] for r in rows)}))

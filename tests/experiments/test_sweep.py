@@ -14,7 +14,7 @@ import pytest
 import tomli_w
 
 from armtrack.errors import InputError
-from armtrack.experiments.sweep import Registry, expand, load_sweep, run_sweep
+from armtrack.experiments.sweep import Registry, expand, load_sweep, run_sweep, start_engine
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -109,6 +109,54 @@ def test_dask_localcluster_two_workers(tmp_path):
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         rows = run_sweep(spec, tmp_path / "dask", scheduler=cluster.scheduler_address)
     assert _table(rows) == _table(ref)
+
+
+def test_engine_started_before_the_sweep_is_read_runs_it_and_stays_open(tmp_path):
+    # `armtrack sweep` starts its workers first (they import while the sweep file is
+    # checked); the engine then serves run_sweep and is not closed by it.
+    f = _files(tmp_path)
+    ref = run_sweep(load_sweep(f), tmp_path / "ref", workers=1)
+    with start_engine(workers=2) as eng:
+        assert eng.kind == "local" and eng.slots == 2
+        a = run_sweep(load_sweep(f), tmp_path / "a", engine=eng)
+        b = run_sweep(load_sweep(f), tmp_path / "b", engine=eng)       # the same workers again
+        pids = {eng._ex.submit(os.getpid).result() for _ in range(4)}
+    assert _table(a) == _table(ref) == _table(b)
+    assert len(pids) <= 2 and os.getpid() not in pids
+    assert eng._ex is None                                               # closed by the with block
+    with start_engine(workers=1) as eng:
+        assert eng.kind == "inline" and eng.slots == 1
+
+
+def test_dask_engine_preloads_every_worker_and_counts_its_threads(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    f = _files(tmp_path)
+    ref = run_sweep(load_sweep(f), tmp_path / "ref", workers=1)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=2, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster, \
+            start_engine(scheduler=cluster.scheduler_address) as eng:
+        assert eng.kind == "dask" and eng.slots == 4
+        # One preload task pinned to each worker, and each ran there.
+        pids = {fut.result(timeout=120) for fut in eng._warm}
+        worker_pids = eng._client.run(os.getpid)
+        assert pids == set(worker_pids.values()) and len(pids) == 2
+        loaded = eng._client.run(lambda: "armtrack.sim._numba" in sys.modules)
+        assert all(loaded.values())
+        rows = run_sweep(load_sweep(f), tmp_path / "dask", engine=eng)
+        client = eng._client
+    assert _table(rows) == _table(ref)
+    assert client.status == "closed"                                     # the engine's own client
+
+
+def test_unreachable_scheduler_is_an_input_error(tmp_path):
+    import socket
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()                                                            # nothing listens there now
+    pytest.importorskip("distributed")
+    with pytest.raises(InputError, match="cannot reach Dask scheduler"):
+        start_engine(scheduler=f"tcp://127.0.0.1:{port}")
 
 
 def test_kill_9_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):

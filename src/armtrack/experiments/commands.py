@@ -171,19 +171,21 @@ def sweep(sweep_file, out, workers, scheduler, resume, batch, quiet):
     armtrack.experiments.sweep.DASK_WORKER_CONFIG), e.g.
     DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False dask worker tcp://HOST:8786 --nthreads 1
     """
-    from armtrack.experiments.sweep import load_sweep, run_sweep
+    from armtrack.experiments.sweep import load_sweep, run_sweep, start_engine
     from armtrack.experiments.sweep_report import write_sweep_report
 
-    spec = load_sweep(sweep_file)
-    prog, _ = _progress_factory(quiet)
-    if prog is None:
-        rows = run_sweep(spec, out, workers=workers, scheduler=scheduler, resume=resume, batch=batch)
-    else:
-        with prog:
-            task = prog.add_task("sweep", total=1.0)
-            rows = run_sweep(spec, out, workers=workers, scheduler=scheduler, resume=resume, batch=batch,
-                             progress=lambda d, t, txt="": prog.update(task, completed=d / max(t, 1),
-                                                                       description=txt))
+    # The workers start first and import while the sweep file is read and checked.
+    with start_engine(workers=workers, scheduler=scheduler) as engine:
+        spec = load_sweep(sweep_file)
+        prog, _ = _progress_factory(quiet)
+        if prog is None:
+            rows = run_sweep(spec, out, resume=resume, batch=batch, engine=engine)
+        else:
+            with prog:
+                task = prog.add_task("sweep", total=1.0)
+                rows = run_sweep(spec, out, resume=resume, batch=batch, engine=engine,
+                                 progress=lambda d, t, txt="": prog.update(task, completed=d / max(t, 1),
+                                                                           description=txt))
     write_sweep_report(out, spec, rows)
     failed = sum(r["status"] != "done" for r in rows)
     click.echo(f"{len(rows)} runs ({failed} failed): {Path(out) / 'results.csv'}, {Path(out) / 'report.html'}")

@@ -45,7 +45,7 @@ import numpy as np
 from armtrack.errors import ArmtrackError, InputError
 from armtrack.fileio import atomic_write_text, read_toml
 
-__all__ = ["SweepSpec", "RunSpec", "load_sweep", "expand", "run_sweep", "Registry", "set_path", "get_path"]
+__all__ = ["SweepSpec", "RunSpec", "load_sweep", "expand", "run_sweep", "start_engine", "Engine", "Registry", "set_path", "get_path"]
 
 DEFAULT_FUNC = "armtrack.experiments.scenario:run_metrics"
 _PATH_RE = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
@@ -372,7 +372,8 @@ def _exec_group(spec: SweepSpec, group: list):
 
 
 def run_sweep(spec: SweepSpec, out_dir, *, workers: int = 1, scheduler: str | None = None,
-              resume: bool = False, progress=None, cluster=None, batch: int = 0) -> list[dict]:
+              resume: bool = False, progress=None, cluster=None, batch: int = 0,
+              engine: "Engine | None" = None) -> list[dict]:
     """Run (or resume) a sweep and return the registry rows.
 
     Parameters
@@ -383,6 +384,10 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers: int = 1, scheduler: str | No
         ``tcp://HOST:PORT`` of a Dask distributed scheduler.
     cluster : optional
         An existing ``dask.distributed`` cluster or Client to use instead.
+    engine : Engine, optional
+        Workers started beforehand with :func:`start_engine` (then
+        ``workers``, ``scheduler`` and ``cluster`` are ignored, and the engine
+        stays open for the caller to close).
     resume : bool
         Skip runs the registry already holds; without it an existing
         registry is an error (nothing is overwritten silently).
@@ -398,49 +403,42 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers: int = 1, scheduler: str | No
     if reg_path.exists() and not resume:
         raise InputError(f"{reg_path} exists: pass --resume to continue that sweep or choose another --out",
                          path="out")
-    out.mkdir(parents=True, exist_ok=True)
-    reg = Registry(reg_path)
+    own = engine is None
+    if own:
+        engine = start_engine(workers=workers, scheduler=scheduler, cluster=cluster)
     try:
-        atomic_write_text(out / "sweep.json", json.dumps(
-            {"source": spec.source, "mode": spec.mode, "grid": spec.grid, "random": spec.random,
-             "samples": spec.samples, "sample_seed": spec.sample_seed, "seeds": list(spec.seeds),
-             "func": spec.func, "base": spec.base}, indent=2, default=float))
-        runs = expand(spec)
-        done = reg.done_ids()
-        todo = [r for r in runs if r.id not in done]
-        total, finished = len(runs), len(runs) - len(todo)
-        by_id = {r.id: r for r in todo}
-        if progress:
-            progress(finished, total, f"{finished}/{total} runs")
-
-        def _store(res):
-            nonlocal finished
-            rid, status, metrics, err, sec = res
-            reg.record(by_id[rid], status, metrics, err, sec)
-            finished += 1
+        out.mkdir(parents=True, exist_ok=True)
+        reg = Registry(reg_path)
+        try:
+            atomic_write_text(out / "sweep.json", json.dumps(
+                {"source": spec.source, "mode": spec.mode, "grid": spec.grid, "random": spec.random,
+                 "samples": spec.samples, "sample_seed": spec.sample_seed, "seeds": list(spec.seeds),
+                 "func": spec.func, "base": spec.base}, indent=2, default=float))
+            runs = expand(spec)
+            done = reg.done_ids()
+            todo = [r for r in runs if r.id not in done]
+            total, finished = len(runs), len(runs) - len(todo)
+            by_id = {r.id: r for r in todo}
             if progress:
                 progress(finished, total, f"{finished}/{total} runs")
 
-        n_par = 1 if (workers <= 1 and not scheduler and cluster is None) else max(workers, 2)
-        size = batch if batch > 0 else max(1, min(64, math.ceil(len(todo) / (4 * n_par)) if n_par > 1 else 64))
-        groups = _groups(spec, todo, size)
+            def _store_all(results):
+                nonlocal finished
+                for rid, status, metrics, err, sec in results:
+                    reg.record(by_id[rid], status, metrics, err, sec)
+                    finished += 1
+                    if progress:
+                        progress(finished, total, f"{finished}/{total} runs")
 
-        def _store_all(results):
-            for res in results:
-                _store(res)
-
-        if scheduler or cluster is not None:
-            _run_dask(spec, groups, scheduler, cluster, _store_all)
-        elif workers <= 1:
-            # One worker = one thread, as in the process pool and on Dask.
-            with _single_thread():
-                for g in groups:
-                    _store_all(_exec_group(spec, g))
-        else:
-            _run_processes(spec, groups, workers, _store_all)
-        rows = reg.rows()
+            n_par = engine.slots
+            size = batch if batch > 0 else max(1, min(64, math.ceil(len(todo) / (4 * n_par)) if n_par > 1 else 64))
+            engine.run(spec, _groups(spec, todo, size), _store_all)
+            rows = reg.rows()
+        finally:
+            reg.close()
     finally:
-        reg.close()
+        if own:
+            engine.close()
     write_table(out, rows)
     return rows
 
@@ -484,38 +482,120 @@ def _worker_init():
     globals()["_WORKER_LIMITS"] = ctx
 
 
-#: Imported once by the fork server (imports only: nothing here starts a thread).
+#: Imported once by the fork server (imports only: nothing here starts a thread),
+#: and by every Dask worker when a sweep connects.
 _PRELOAD = ("numpy", "scipy.linalg", "numba", "threadpoolctl", "armtrack.experiments.sweep",
             "armtrack.experiments.scenario", "armtrack.sim", "armtrack.sim._numba",
             "armtrack.control", "armtrack.robot.dynamics", "armtrack.robot.ik",
             "armtrack.trajectory")
 
 
-def _run_processes(spec, groups, workers, store):
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+def _preload() -> int:
+    """Import the modules every sweep run needs (run on a Dask worker)."""
+    for m in _PRELOAD:
+        importlib.import_module(m)
+    import os
+    return os.getpid()
 
-    try:
-        # A fork server is a clean single-threaded process (forking it is safe, unlike
-        # forking this one, which may run threads: progress bars, Numba, Dask) with
-        # the heavy modules already imported, so a worker starts in tens of ms
-        # instead of importing NumPy, SciPy, Numba and armtrack again (spawn; measured
-        # 0.3-0.6 s less per 2-worker sweep).
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(list(_PRELOAD))
-    except ValueError:                       # no fork server on this platform
-        ctx = mp.get_context("spawn")
-    # One thread per worker: the workers are the parallelism, and threaded BLAS
-    # or Numba pools in every worker would oversubscribe the cores (small
-    # matrix products were measured 10-20x slower that way).  The pool starts
-    # its processes lazily, so the limits are applied by an initializer in
-    # each worker rather than through the parent's environment.
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
-    with ex:
-        pending = set()
-        it = iter(groups)
+
+def start_engine(workers: int = 1, scheduler: str | None = None, cluster=None) -> "Engine":
+    """Start a sweep's workers now: they start up (imports: about a second) while
+    this process goes on reading and checking the sweep, instead of after it.
+
+    ``armtrack sweep`` calls this before it loads the sweep file.  Use as a
+    context manager, or call ``close()``.
+    """
+    return Engine(workers=workers, scheduler=scheduler, cluster=cluster)
+
+
+class Engine:
+    """Where a sweep's runs execute: this process, local worker processes, or a Dask cluster."""
+
+    def __init__(self, workers: int = 1, scheduler: str | None = None, cluster=None):
+        self.kind = "dask" if (scheduler or cluster is not None) else ("local" if workers > 1 else "inline")
+        self.workers = max(1, int(workers))
+        self._ex = self._client = None
+        self._own_client = False
+        self._warm: list = []
+        if self.kind == "local":
+            self._start_processes()
+        elif self.kind == "dask":
+            self._connect(scheduler, cluster)
+
+    # -- lifecycle
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def close(self):
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=True)
+            self._ex = None
+        if self._client is not None:
+            self._warm = []
+            if self._own_client:
+                self._client.close()
+            self._client = None
+
+    @property
+    def slots(self) -> int:
+        """How many runs can execute at once (sizes the automatic batches)."""
+        if self.kind == "inline":
+            return 1
+        if self.kind == "local":
+            return self.workers
+        try:
+            n = sum(w.get("nthreads", 1) for w in self._client.scheduler_info()["workers"].values())
+        except Exception:
+            n = 0
+        return max(2, n)
+
+    def run(self, spec, groups, store):
+        """Execute the groups; ``store(results)`` is called here, in order of completion."""
+        if self.kind == "inline":
+            # One worker = one thread, as in the process pool and on Dask.
+            with _single_thread():
+                for g in groups:
+                    store(_exec_group(spec, g))
+        elif self.kind == "local":
+            self._run_processes(spec, groups, store)
+        else:
+            self._run_dask(spec, groups, store)
+
+    # -- local processes
+    def _start_processes(self):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        try:
+            # A fork server is a clean single-threaded process (forking it is safe, unlike
+            # forking this one, which may run threads: progress bars, Numba, Dask) with
+            # the heavy modules already imported, so a worker starts in tens of ms
+            # instead of importing NumPy, SciPy, Numba and armtrack again (spawn; measured
+            # 0.3-0.6 s less per 2-worker sweep).  It is started here, so that it imports
+            # while the caller reads the sweep (ensure_running does not wait for it).
+            ctx = mp.get_context("forkserver")
+            ctx.set_forkserver_preload(list(_PRELOAD))
+            from multiprocessing import forkserver
+            forkserver.ensure_running()
+        except ValueError:                       # no fork server on this platform
+            ctx = mp.get_context("spawn")
+        # One thread per worker: the workers are the parallelism, and threaded BLAS
+        # or Numba pools in every worker would oversubscribe the cores (small
+        # matrix products were measured 10-20x slower that way).  The pool starts
+        # its processes lazily, so the limits are applied by an initializer in
+        # each worker rather than through the parent's environment.
+        self._ex = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_worker_init)
+
+    def _run_processes(self, spec, groups, store):
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        ex, pending, it = self._ex, set(), iter(groups)
         # Keep a bounded window of work in flight so memory stays flat.
-        for g in itertools.islice(it, 2 * workers):
+        for g in itertools.islice(it, 2 * self.workers):
             pending.add(ex.submit(_exec_group, spec, g))
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -524,6 +604,36 @@ def _run_processes(spec, groups, workers, store):
                 nxt = next(it, None)
                 if nxt is not None:
                     pending.add(ex.submit(_exec_group, spec, nxt))
+
+    # -- Dask
+    def _connect(self, scheduler, cluster):
+        from distributed import Client
+
+        if isinstance(cluster, Client):
+            self._client = cluster
+        elif cluster is not None:
+            self._client, self._own_client = Client(cluster), True
+        else:
+            try:
+                self._client, self._own_client = Client(scheduler, timeout="20s"), True
+            except OSError as e:
+                raise InputError(f"cannot reach Dask scheduler {scheduler}: {e}", path="scheduler") from None
+        # Every worker imports what the runs need now, in parallel with the caller's
+        # own work; the futures are held so the scheduler does not forget them.
+        try:
+            addrs = list(self._client.scheduler_info()["workers"])
+        except Exception:
+            addrs = []
+        self._warm = [self._client.submit(_preload, pure=False, workers=[a], allow_other_workers=False,
+                                          key=f"armtrack-preload-{i}-{time.time_ns()}")
+                      for i, a in enumerate(addrs)]
+
+    def _run_dask(self, spec, groups, store):
+        from distributed import as_completed
+
+        futs = [self._client.submit(_exec_group, spec, g, pure=False) for g in groups]
+        for fut in as_completed(futs):
+            store(fut.result())
 
 
 #: Dask worker settings for sweeps (pass to ``dask.config.set`` before starting a
@@ -535,28 +645,6 @@ DASK_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
                       "distributed.admin.tick.interval": "200ms",
                       "distributed.worker.memory.monitor-interval": "1s",
                       "distributed.admin.system-monitor.interval": "5s"}
-
-
-def _run_dask(spec, groups, scheduler, cluster, store):
-    from distributed import Client, as_completed
-
-    own = False
-    if cluster is not None and isinstance(cluster, Client):
-        client = cluster
-    elif cluster is not None:
-        client, own = Client(cluster), True
-    else:
-        try:
-            client, own = Client(scheduler, timeout="20s"), True
-        except OSError as e:
-            raise InputError(f"cannot reach Dask scheduler {scheduler}: {e}", path="scheduler") from None
-    try:
-        futs = [client.submit(_exec_group, spec, g, pure=False) for g in groups]
-        for fut in as_completed(futs):
-            store(fut.result())
-    finally:
-        if own:
-            client.close()
 
 
 def write_table(out: Path, rows: list[dict]) -> Path:
