@@ -125,7 +125,7 @@ def test_engine_started_before_the_sweep_is_read_runs_it_and_stays_open(tmp_path
     assert len(pids) <= 2 and os.getpid() not in pids
     assert eng._ex is None                                               # closed by the with block
     with start_engine(workers=1) as eng:
-        assert eng.kind == "inline" and eng.slots == 1
+        assert eng.kind == "inline" and eng.slots == 1 and eng.advice() is None
 
 
 def test_dask_engine_preloads_every_worker_and_counts_its_threads(tmp_path):
@@ -136,6 +136,7 @@ def test_dask_engine_preloads_every_worker_and_counts_its_threads(tmp_path):
                                   dashboard_address=None) as cluster, \
             start_engine(scheduler=cluster.scheduler_address) as eng:
         assert eng.kind == "dask" and eng.slots == 4
+        assert "profiler" in eng.advice()                                # Dask's default: profiler on
         # One preload task pinned to each worker, and each ran there.
         pids = {fut.result(timeout=120) for fut in eng._warm}
         worker_pids = eng._client.run(os.getpid)
@@ -148,6 +149,19 @@ def test_dask_engine_preloads_every_worker_and_counts_its_threads(tmp_path):
     assert client.status == "closed"                                     # the engine's own client
 
 
+def test_dask_engine_has_no_advice_for_workers_with_the_recommended_config(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    import dask
+
+    from armtrack.experiments.sweep import DASK_WORKER_CONFIG
+
+    with dask.config.set(DASK_WORKER_CONFIG), \
+            distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                     dashboard_address=None) as cluster, \
+            start_engine(scheduler=cluster.scheduler_address) as eng:
+        assert eng.advice() is None
+
+
 def test_unreachable_scheduler_is_an_input_error(tmp_path):
     import socket
     s = socket.socket()
@@ -156,7 +170,7 @@ def test_unreachable_scheduler_is_an_input_error(tmp_path):
     s.close()                                                            # nothing listens there now
     pytest.importorskip("distributed")
     with pytest.raises(InputError, match="cannot reach Dask scheduler"):
-        start_engine(scheduler=f"tcp://127.0.0.1:{port}")
+        start_engine(scheduler=f"tcp://127.0.0.1:{port}", connect_timeout=2)
 
 
 def test_kill_9_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):

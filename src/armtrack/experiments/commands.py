@@ -176,6 +176,9 @@ def sweep(sweep_file, out, workers, scheduler, resume, batch, quiet):
 
     # The workers start first and import while the sweep file is read and checked.
     with start_engine(workers=workers, scheduler=scheduler) as engine:
+        hint = engine.advice()
+        if hint and not quiet:
+            click.echo(f"note: {hint}", err=True)
         spec = load_sweep(sweep_file)
         prog, _ = _progress_factory(quiet)
         if prog is None:

@@ -498,20 +498,27 @@ def _preload() -> int:
     return os.getpid()
 
 
-def start_engine(workers: int = 1, scheduler: str | None = None, cluster=None) -> "Engine":
+def _profiler_enabled() -> bool:
+    import dask
+    return bool(dask.config.get("distributed.worker.profile.enabled", True))
+
+
+def start_engine(workers: int = 1, scheduler: str | None = None, cluster=None,
+                 connect_timeout: float = 20.0) -> "Engine":
     """Start a sweep's workers now: they start up (imports: about a second) while
     this process goes on reading and checking the sweep, instead of after it.
 
     ``armtrack sweep`` calls this before it loads the sweep file.  Use as a
     context manager, or call ``close()``.
     """
-    return Engine(workers=workers, scheduler=scheduler, cluster=cluster)
+    return Engine(workers=workers, scheduler=scheduler, cluster=cluster, connect_timeout=connect_timeout)
 
 
 class Engine:
     """Where a sweep's runs execute: this process, local worker processes, or a Dask cluster."""
 
-    def __init__(self, workers: int = 1, scheduler: str | None = None, cluster=None):
+    def __init__(self, workers: int = 1, scheduler: str | None = None, cluster=None,
+                 connect_timeout: float = 20.0):
         self.kind = "dask" if (scheduler or cluster is not None) else ("local" if workers > 1 else "inline")
         self.workers = max(1, int(workers))
         self._ex = self._client = None
@@ -520,7 +527,7 @@ class Engine:
         if self.kind == "local":
             self._start_processes()
         elif self.kind == "dask":
-            self._connect(scheduler, cluster)
+            self._connect(scheduler, cluster, connect_timeout)
 
     # -- lifecycle
     def __enter__(self):
@@ -539,6 +546,22 @@ class Engine:
             if self._own_client:
                 self._client.close()
             self._client = None
+
+    def advice(self) -> str | None:
+        """A hint when the cluster's settings are known to slow sweeps down (else None)."""
+        if self.kind != "dask":
+            return None
+        try:
+            prof = self._client.run(_profiler_enabled)
+        except Exception:
+            return None
+        on = sorted(a for a, v in prof.items() if v)
+        if not on:
+            return None
+        return (f"{len(on)} of {len(prof)} Dask workers run the statistical profiler, which costs GIL-bound "
+                "sweep runs 10-20 % (measured); start workers with "
+                "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False (see "
+                "armtrack.experiments.sweep.DASK_WORKER_CONFIG)")
 
     @property
     def slots(self) -> int:
@@ -606,7 +629,7 @@ class Engine:
                     pending.add(ex.submit(_exec_group, spec, nxt))
 
     # -- Dask
-    def _connect(self, scheduler, cluster):
+    def _connect(self, scheduler, cluster, timeout):
         from distributed import Client
 
         if isinstance(cluster, Client):
@@ -615,7 +638,7 @@ class Engine:
             self._client, self._own_client = Client(cluster), True
         else:
             try:
-                self._client, self._own_client = Client(scheduler, timeout="20s"), True
+                self._client, self._own_client = Client(scheduler, timeout=f"{timeout}s"), True
             except OSError as e:
                 raise InputError(f"cannot reach Dask scheduler {scheduler}: {e}", path="scheduler") from None
         # Every worker imports what the runs need now, in parallel with the caller's
