@@ -79,6 +79,11 @@ def timed_child(sweep: Path, out: Path, engine: str, batch: int, scheduler: str 
     return d["runs"], d["wall"], d["compute"]
 
 
+def _med_range(xs):
+    xs = sorted(xs)
+    return xs[len(xs) // 2] if len(xs) % 2 else 0.5 * (xs[len(xs) // 2 - 1] + xs[len(xs) // 2]), xs[0], xs[-1]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", type=int, default=200)
@@ -150,6 +155,13 @@ def main():
                "overhead ms / run"], rows)
         print("\nscaling vs 1 worker (target >= 1.8x): " + "; ".join(
             f"{name}: {base_wall / med[name][1]:.2f}x" for name, _, w in engines if w == 2))
+        if a.repeats > 1:
+            # Paired per repeat: each engine against the 1-worker run of the same rotation,
+            # minutes apart at most, so the machine's slow drift largely cancels.
+            base = [t[1] for t in res["local, 1 worker"]]
+            print("paired per repeat, median (min-max): " + "; ".join(
+                "{}: {:.2f}x ({:.2f}-{:.2f})".format(name, *_med_range([b / t[1] for b, t in zip(base, res[name])]))
+                for name, _, w in engines if w == 2))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
