@@ -173,6 +173,27 @@ def test_unreachable_scheduler_is_an_input_error(tmp_path):
         start_engine(scheduler=f"tcp://127.0.0.1:{port}", connect_timeout=2)
 
 
+def test_cli_sweep_with_two_workers_bad_file_exits_2_and_writes_nothing(tmp_path):
+    # The workers start before the file is checked: a bad file must still end in
+    # one clear line, exit 2, no traceback and no output folder.
+    f = _files(tmp_path, grid={"controller.params.Kp": [[1.0, 2.0, 3.0]]})
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "armtrack.cli", "sweep", str(f), "--out", str(out), "-q",
+                        "--workers", "2"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert "expected 2 values" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
+    f = _files(tmp_path, seeds=1)
+    r = subprocess.run([sys.executable, "-m", "armtrack.cli", "sweep", str(f), "--out", str(out), "-q",
+                        "--workers", "2"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    ref = run_sweep(load_sweep(f), tmp_path / "ref", workers=1)
+    reg = Registry(out / "registry.sqlite")
+    rows = reg.rows()
+    reg.close()
+    assert _table(rows) == _table(ref) and (out / "report.html").exists()
+
+
 def test_kill_9_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
     grid = {"controller.params.Kp": [[float(k), float(k)] for k in range(40, 200, 10)]}   # 16 points
     f = _files(tmp_path, grid=grid, seeds=2)                                              # 32 runs
