@@ -10,7 +10,6 @@ vectorised chunks instead of one Python call per tick.
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from armtrack.control.base import Reference
 from armtrack.errors import InputError
@@ -73,6 +72,7 @@ def joint_reference(t_knots=None, q_knots=None, fn=None, bc_type="clamped") -> J
                          f"got {q_knots.shape}", path="q_knots")
     if q_knots.ndim == 2:
         q_knots = q_knots[:, None]
+    from scipy.interpolate import CubicSpline          # lazy: 0.5 s of imports most runs never need
     sp = CubicSpline(t_knots, q_knots, axis=0, bc_type=bc_type)
     d1, d2 = sp.derivative(1), sp.derivative(2)
     t0, t1 = t_knots[0], t_knots[-1]

@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import CubicSpline, make_interp_spline
 
 from ..errors import InputError
 
@@ -336,6 +335,7 @@ class CubicSplineReference(_Reference):
             raise InputError(f"unknown spline boundary condition {self.bc!r}; valid: clamped, natural, not-a-knot")
         object.__setattr__(self, "times", t)
         object.__setattr__(self, "waypoints", y)
+        from scipy.interpolate import CubicSpline      # lazy: 0.5 s of imports most runs never need
         object.__setattr__(self, "_spline", CubicSpline(t, y, axis=0, bc_type=self.bc))
 
     @property
@@ -385,6 +385,7 @@ class QuinticSplineReference(_Reference):
             ends[name] = a
             object.__setattr__(self, name, a)
         bc = ([(1, ends["v0"]), (2, ends["a0"])], [(1, ends["vf"]), (2, ends["af"])])
+        from scipy.interpolate import make_interp_spline
         sp = make_interp_spline(t, y, k=5, bc_type=bc, axis=0)
         object.__setattr__(self, "times", t)
         object.__setattr__(self, "waypoints", y)
@@ -437,6 +438,7 @@ class CsvReference(_Reference):
 
     def __post_init__(self):
         t, y = _knots(self.times, self.values)
+        from scipy.interpolate import CubicSpline, make_interp_spline
         if self.interpolation == "cubic":
             sp = CubicSpline(t, y, axis=0, bc_type="not-a-knot")
         elif self.interpolation == "linear":

@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 import numpy as np
-import scipy.linalg
 
 from ..errors import InputError
 from .references import Kinematics, as_times
@@ -327,6 +326,7 @@ def van_loan(A: np.ndarray, G: np.ndarray, qc: float, dt: float) -> tuple[np.nda
     M[:n, :n] = -A
     M[:n, n:] = qc * np.outer(G, G)
     M[n:, n:] = A.T
+    import scipy.linalg                                 # lazy (import cost)
     E = scipy.linalg.expm(M * dt)
     F = E[n:, n:].T
     Q = F @ E[:n, n:]
