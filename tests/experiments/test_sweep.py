@@ -138,7 +138,7 @@ def test_dask_engine_preloads_every_worker_and_counts_its_threads(tmp_path):
         assert eng.kind == "dask" and eng.slots == 4
         assert "profiler" in eng.advice()                                # Dask's default: profiler on
         # One preload task pinned to each worker, and each ran there.
-        pids = {fut.result(timeout=120) for fut in eng._warm}
+        pids = {fut.result(timeout=120)["pid"] for _, fut in eng._warm}
         worker_pids = eng._client.run(os.getpid)
         assert pids == set(worker_pids.values()) and len(pids) == 2
         loaded = eng._client.run(lambda: "armtrack.sim._numba" in sys.modules)
@@ -160,6 +160,22 @@ def test_dask_engine_has_no_advice_for_workers_with_the_recommended_config(tmp_p
                                      dashboard_address=None) as cluster, \
             start_engine(scheduler=cluster.scheduler_address) as eng:
         assert eng.advice() is None
+
+
+def test_dask_worker_that_cannot_import_armtrack_is_a_clear_error(tmp_path, monkeypatch):
+    # Stands in for a cluster without armtrack: the workers' preload asks for a module
+    # that does not exist.  The sweep stops before any run with one clear message.
+    distributed = pytest.importorskip("distributed")
+    from armtrack.experiments import sweep as S
+
+    monkeypatch.setattr(S, "_PRELOAD", S._PRELOAD + ("armtrack_no_such_module",))
+    f = _files(tmp_path)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        with start_engine(scheduler=cluster.scheduler_address) as eng, \
+                pytest.raises(InputError, match=r"cannot run armtrack sweeps: ModuleNotFoundError.*install armtrack"):
+            run_sweep(load_sweep(f), tmp_path / "o", engine=eng)
+    assert not (tmp_path / "o").exists()                                 # nothing written
 
 
 def test_unreachable_scheduler_is_an_input_error(tmp_path):

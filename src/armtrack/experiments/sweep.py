@@ -407,6 +407,7 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers: int = 1, scheduler: str | No
     if own:
         engine = start_engine(workers=workers, scheduler=scheduler, cluster=cluster)
     try:
+        engine.check()                 # before anything is written
         out.mkdir(parents=True, exist_ok=True)
         reg = Registry(reg_path)
         try:
@@ -490,12 +491,15 @@ _PRELOAD = ("numpy", "scipy.linalg", "numba", "threadpoolctl", "armtrack.experim
             "armtrack.trajectory")
 
 
-def _preload() -> int:
-    """Import the modules every sweep run needs (run on a Dask worker)."""
-    for m in _PRELOAD:
-        importlib.import_module(m)
+def _preload(modules=_PRELOAD) -> dict:
+    """Import the modules every sweep run needs (run on a Dask worker); say what ran."""
     import os
-    return os.getpid()
+
+    import armtrack
+
+    for m in modules:
+        importlib.import_module(m)
+    return {"pid": os.getpid(), "version": armtrack.__version__}
 
 
 def _profiler_enabled() -> bool:
@@ -546,6 +550,11 @@ class Engine:
             if self._own_client:
                 self._client.close()
             self._client = None
+
+    def check(self):
+        """Raise InputError if the workers cannot run this armtrack's sweeps (Dask only)."""
+        if self.kind == "dask":
+            self._check_workers()
 
     def advice(self) -> str | None:
         """A hint when the cluster's settings are known to slow sweeps down (else None)."""
@@ -647,16 +656,52 @@ class Engine:
             addrs = list(self._client.scheduler_info()["workers"])
         except Exception:
             addrs = []
-        self._warm = [self._client.submit(_preload, pure=False, workers=[a], allow_other_workers=False,
-                                          key=f"armtrack-preload-{i}-{time.time_ns()}")
+        self._warm = [(a, self._client.submit(_preload, _PRELOAD, pure=False, workers=[a],
+                                              allow_other_workers=False,
+                                              key=f"armtrack-preload-{i}-{time.time_ns()}"))
                       for i, a in enumerate(addrs)]
+
+    def _check_workers(self, timeout: float = 120.0):
+        """Fail clearly if a worker cannot run armtrack (not installed, another version).
+
+        The preloads were sent at connection and have mostly finished by now; a
+        worker that is merely slow is not waited for past ``timeout``.
+        """
+        from distributed import wait
+
+        import armtrack
+
+        if not self._warm:
+            return
+        try:
+            wait([f for _, f in self._warm], timeout=timeout)
+        except TimeoutError:
+            pass                      # slow workers: checked as far as they got
+        for addr, fut in self._warm:
+            if fut.status == "error":
+                e = fut.exception()
+                raise InputError(f"Dask worker {addr} cannot run armtrack sweeps: {type(e).__name__}: {e} "
+                                 f"(install armtrack {armtrack.__version__} on the workers)", path="scheduler")
+            if fut.status == "finished":
+                v = fut.result()["version"]
+                if v != armtrack.__version__:
+                    raise InputError(f"Dask worker {addr} runs armtrack {v}, this process {armtrack.__version__}: "
+                                     "results would not be reproducible; install the same version",
+                                     path="scheduler")
 
     def _run_dask(self, spec, groups, store):
         from distributed import as_completed
 
         futs = [self._client.submit(_exec_group, spec, g, pure=False) for g in groups]
         for fut in as_completed(futs):
-            store(fut.result())
+            try:
+                res = fut.result()
+            except ArmtrackError:
+                raise
+            except Exception as e:  # the cluster, not a run (runs return their own errors)
+                raise ArmtrackError(f"a Dask task of this sweep failed on the cluster: {type(e).__name__}: {e}; "
+                                    "finished runs are in the registry, continue with --resume") from None
+            store(res)
 
 
 #: Dask worker settings for sweeps (pass to ``dask.config.set`` before starting a
