@@ -568,7 +568,7 @@ class Engine:
         if not on:
             return None
         return (f"{len(on)} of {len(prof)} Dask workers run the statistical profiler, which costs GIL-bound "
-                "sweep runs 10-20 % (measured); start workers with "
+                "sweep runs 5-20 % (measured on the seed-002 sweep); start workers with "
                 "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False (see "
                 "armtrack.experiments.sweep.DASK_WORKER_CONFIG)")
 
@@ -708,7 +708,7 @@ class Engine:
 #: cluster, or as ``DASK_DISTRIBUTED__...`` environment variables of ``dask worker``).
 #: Every run is GIL-bound Python; Dask's statistical profiler (100 stack samples
 #: a second) and its 20 ms tick / 100 ms memory polls take the GIL from it.
-#: Measured on the seed-002 sweep: 10-20 % less compute per run than the defaults.
+#: Measured on the seed-002 sweep: 5-20 % faster sweeps than the defaults (BENCHMARKS.md).
 DASK_WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
                       "distributed.admin.tick.interval": "200ms",
                       "distributed.worker.memory.monitor-interval": "1s",
