@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -77,11 +78,6 @@ def timed_child(sweep: Path, out: Path, engine: str, batch: int, scheduler: str 
     r = subprocess.run(cmd, check=True, capture_output=True, text=True)
     d = json.loads(r.stdout.strip().splitlines()[-1])
     return d["runs"], d["wall"], d["compute"]
-
-
-def _med_range(xs):
-    xs = sorted(xs)
-    return xs[len(xs) // 2] if len(xs) % 2 else 0.5 * (xs[len(xs) // 2 - 1] + xs[len(xs) // 2]), xs[0], xs[-1]
 
 
 def main():
@@ -160,8 +156,9 @@ def main():
             # minutes apart at most, so the machine's slow drift largely cancels.
             base = [t[1] for t in res["local, 1 worker"]]
             print("paired per repeat, median (min-max): " + "; ".join(
-                "{}: {:.2f}x ({:.2f}-{:.2f})".format(name, *_med_range([b / t[1] for b, t in zip(base, res[name])]))
-                for name, _, w in engines if w == 2))
+                "{}: {:.2f}x ({:.2f}-{:.2f})".format(name, statistics.median(r), min(r), max(r))
+                for name, _, w in engines if w == 2
+                for r in [[b / t[1] for b, t in zip(base, res[name])]]))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -106,5 +106,5 @@ class ComputedTorque(Controller):
         qdd_d = ref.qdd_d if ref.qdd_d is not None else 0.0
         v = qdd_d + state.Kd * ed + state.Kp * e
         tau = _dyn.rnea(state.robot, meas.q, meas.qd, v, inertials=state.inertials,
-                                    friction=params.friction_comp)
+                        friction=params.friction_comp)
         return tau, state

@@ -264,7 +264,7 @@ class ResolvedAcceleration(Controller):
         a = a_d + state.Kp * e + state.Td * de - np.einsum("bmn,bn->bm", Jd, meas.qd)
         qdd_c = dls_solve(J, a, params.damping)
         tau = _dyn.rnea(state.robot, meas.q, meas.qd, qdd_c, inertials=state.inertials,
-                                    friction=params.friction_comp)
+                        friction=params.friction_comp)
         return tau, state
 
 

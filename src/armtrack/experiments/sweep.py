@@ -507,19 +507,14 @@ def _profiler_enabled() -> bool:
     return bool(dask.config.get("distributed.worker.profile.enabled", True))
 
 
-def start_engine(workers: int = 1, scheduler: str | None = None, cluster=None,
-                 connect_timeout: float = 20.0) -> "Engine":
-    """Start a sweep's workers now: they start up (imports: about a second) while
-    this process goes on reading and checking the sweep, instead of after it.
-
-    ``armtrack sweep`` calls this before it loads the sweep file.  Use as a
-    context manager, or call ``close()``.
-    """
-    return Engine(workers=workers, scheduler=scheduler, cluster=cluster, connect_timeout=connect_timeout)
-
-
 class Engine:
-    """Where a sweep's runs execute: this process, local worker processes, or a Dask cluster."""
+    """Where a sweep's runs execute: this process, local worker processes, or a Dask cluster.
+
+    Created (as :func:`start_engine`), it starts the workers at once: they start up
+    (imports: about a second) while this process goes on reading and checking the
+    sweep, instead of after it.  ``armtrack sweep`` starts it before it loads the
+    sweep file.  Use as a context manager, or call ``close()``.
+    """
 
     def __init__(self, workers: int = 1, scheduler: str | None = None, cluster=None,
                  connect_timeout: float = 20.0):
@@ -702,6 +697,10 @@ class Engine:
                 raise ArmtrackError(f"a Dask task of this sweep failed on the cluster: {type(e).__name__}: {e}; "
                                     "finished runs are in the registry, continue with --resume") from None
             store(res)
+
+
+#: Start a sweep's workers now (see :class:`Engine`).
+start_engine = Engine
 
 
 #: Dask worker settings for sweeps (pass to ``dask.config.set`` before starting a
