@@ -3,7 +3,8 @@
     python benchmarks/sweep.py [--runs 200] [--batch 25] [--duration 10] [--repeats 3]
 
 1. local, 1 worker      2. local, 2 worker processes      3. Dask LocalCluster, 2 workers (loopback),
-with Dask's defaults and with ``armtrack.experiments.sweep.DASK_WORKER_CONFIG``.  Each engine runs in a fresh process
+with Dask's defaults and with ``armtrack.experiments.sweep.DASK_WORKER_CONFIG``; then 1-3 again
+with automatic batches (``--batch 0``, what ``armtrack sweep`` does: one chunk per worker).  Each engine runs in a fresh process
 (as ``armtrack sweep`` does), so imports and Numba cache loads count for all of them alike.
 
 The 200 runs are a grid of 20 gain pairs x 10 seeds of ``scenarios/seed002_ct.toml``.
@@ -110,14 +111,19 @@ def main():
         (tmp / "warm").mkdir()
         run_sweep(load_sweep(make_sweep(tmp / "warm", 10, 0.5)), tmp / "warm" / "out", batch=a.batch)
         res = {}
-        engines = [("local, 1 worker", "1", 1), ("local, 2 workers", "2", 2),
-                   ("Dask LocalCluster, 2 workers", "dask", 2),
-                   ("Dask LocalCluster, 2 workers, DASK_WORKER_CONFIG", "dask-tuned", 2)]
+        B = a.batch
+        engines = [("local, 1 worker", "1", 1, B), ("local, 2 workers", "2", 2, B),
+                   ("Dask LocalCluster, 2 workers", "dask", 2, B),
+                   ("Dask LocalCluster, 2 workers, DASK_WORKER_CONFIG", "dask-tuned", 2, B),
+                   # What `armtrack sweep` does by default (--batch 0: one chunk per worker).
+                   ("local, 1 worker, automatic batches", "1", 1, 0),
+                   ("local, 2 workers, automatic batches", "2", 2, 0),
+                   ("Dask LocalCluster, 2 workers, DASK_WORKER_CONFIG, automatic batches", "dask-tuned", 2, 0)]
         for rep in range(a.repeats):
             # Rotate the order each repeat: the machine's speed drifts, and a fixed order
             # would hand one engine the same slot (and bias) every time.
-            for name, eng, _ in engines[rep % len(engines):] + engines[:rep % len(engines)]:
-                out = tmp / f"{eng}_{rep}"
+            for name, eng, _, batch in engines[rep % len(engines):] + engines[:rep % len(engines)]:
+                out = tmp / f"{eng}_{batch}_{rep}"
                 if eng.startswith("dask"):
                     # A fresh cluster each time (its start is not timed; its workers are
                     # as cold as the local ones).  "dask-tuned": armtrack's recommended worker
@@ -125,17 +131,19 @@ def main():
                     with dask.config.set(DASK_WORKER_CONFIG if eng == "dask-tuned" else {}), \
                             LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                          host="127.0.0.1", dashboard_address=None) as cl:
-                        r = timed_child(sweep, out, "dask", a.batch, cl.scheduler_address)
+                        r = timed_child(sweep, out, "dask", batch, cl.scheduler_address)
                 else:
-                    r = timed_child(sweep, out, eng, a.batch)
+                    r = timed_child(sweep, out, eng, batch)
                 res.setdefault(name, []).append(r)
         med = {name: sorted(v, key=lambda t: t[1])[len(v) // 2] for name, v in res.items()}
         base_wall = med["local, 1 worker"][1]
         rows = []
-        for name, eng, workers in engines:
+        auto_wall = med["local, 1 worker, automatic batches"][1]
+        for name, eng, workers, batch in engines:
             m, wall, compute = med[name]
             overhead = (wall - compute / workers) / m
-            rows.append((name, m, f"{wall:.2f}", f"{m / wall:.1f}", f"{base_wall / wall:.2f}x",
+            ref = base_wall if batch else auto_wall
+            rows.append((name, m, f"{wall:.2f}", f"{m / wall:.1f}", f"{ref / wall:.2f}x",
                          f"{1e3 * compute / m:.1f}", f"{1e3 * overhead:.1f}"))
         # Unbatched, on a subset, to show the cost per run without batching.
         sub = max(4, a.batch)
@@ -145,19 +153,19 @@ def main():
                      f"{(base_wall / n) / (wall1 / r1):.2f}x per run", f"{1e3 * comp1 / r1:.1f}",
                      f"{1e3 * (wall1 - comp1) / r1:.1f}"))
         load = os.getloadavg()[0]
-        table(f"Sweep of {n} seed-002 runs ({a.duration:g} s each, batch {a.batch}), each engine a fresh "
-              f"process, median of {a.repeats} (engine order rotated); load average {load:.1f}",
-              ["engine", "runs", "wall s", "runs / s", "speed-up vs 1 worker", "compute ms / run",
+        table(f"Sweep of {n} seed-002 runs ({a.duration:g} s each, batch {a.batch} unless automatic), each "
+              f"engine a fresh process, median of {a.repeats} (engine order rotated); load average {load:.1f}",
+              ["engine", "runs", "wall s", "runs / s", "speed-up vs 1 worker (same batching)", "compute ms / run",
                "overhead ms / run"], rows)
         print("\nscaling vs 1 worker (target >= 1.8x): " + "; ".join(
-            f"{name}: {base_wall / med[name][1]:.2f}x" for name, _, w in engines if w == 2))
+            f"{name}: {base_wall / med[name][1]:.2f}x" for name, _, w, b in engines if w == 2 and b))
         if a.repeats > 1:
             # Paired per repeat: each engine against the 1-worker run of the same rotation,
             # minutes apart at most, so the machine's slow drift largely cancels.
             base = [t[1] for t in res["local, 1 worker"]]
             print("paired per repeat, median (min-max): " + "; ".join(
                 "{}: {:.2f}x ({:.2f}-{:.2f})".format(name, statistics.median(r), min(r), max(r))
-                for name, _, w in engines if w == 2
+                for name, _, w, b in engines if w == 2 and b
                 for r in [[b / t[1] for b, t in zip(base, res[name])]]))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

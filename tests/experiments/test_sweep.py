@@ -1,6 +1,7 @@
 """Sweeps: expansion, local processes, a real Dask LocalCluster on loopback, and
 kill -9 in the middle of a sweep followed by --resume (nothing lost or duplicated)."""
 
+import dataclasses
 import json
 import os
 import signal
@@ -89,6 +90,27 @@ def test_batched_sweep_equals_single_runs(tmp_path):
     for k in a:
         for m in ("rms_error", "max_error", "final_error"):
             assert b[k][m] == pytest.approx(a[k][m], rel=1e-9, abs=1e-12)
+
+
+def test_chunks_are_balanced_and_auto_batch_is_one_chunk_per_slot(tmp_path):
+    from armtrack.experiments.sweep import MAX_AUTO_BATCH, _groups, auto_batch
+
+    grid = {"controller.params.Kp": [[float(k), float(k)] for k in range(10, 110, 10)]}
+    spec = load_sweep(_files(tmp_path, grid=grid, seeds=20))
+    runs = expand(spec)                                            # 200 runs, one batchable group
+    assert [len(g) for g in _groups(spec, runs, 64)] == [50, 50, 50, 50]
+    assert [len(g) for g in _groups(spec, runs, 60)] == [50, 50, 50, 50]
+    assert [len(g) for g in _groups(spec, runs, 1)] == [1] * 200
+    chunks = _groups(spec, runs, 33)                               # 7 chunks of 28-29
+    assert sorted(r.id for g in chunks for r in g) == sorted(r.id for r in runs)
+    assert max(map(len, chunks)) - min(map(len, chunks)) <= 1 and max(map(len, chunks)) <= 33
+    assert auto_batch(spec, runs, 2) == 100 and auto_batch(spec, runs, 3) == 67
+    assert auto_batch(spec, runs, 1) == 200 and auto_batch(spec, runs[:7], 4) == 2
+    assert auto_batch(spec, runs * 2, 1) == MAX_AUTO_BATCH
+    # Logs bound it too: 100 s at 1 kHz logged every tick is 100001 samples a run.
+    base = dict(spec.base, duration=100.0, output=dict(spec.base["output"], log_every=1))
+    long = dataclasses.replace(spec, base=base)
+    assert auto_batch(long, runs, 1) == (512 * 2**20) // (100001 * 1024) == 5
 
 
 def test_existing_registry_requires_resume(tmp_path):

@@ -357,9 +357,43 @@ def _groups(spec: SweepSpec, todo: list, size: int):
         by.setdefault(json.dumps(fixed, sort_keys=True, default=float), []).append(r)
     out = []
     for rs in by.values():
-        for i in range(0, len(rs), size):
-            out.append(rs[i:i + size])
+        # As few chunks as ``size`` allows, of equal size (+-1): 200 runs in chunks of
+        # at most 64 are 4 x 50, not 64 + 64 + 64 + 8.
+        k = math.ceil(len(rs) / size)
+        bounds = [round(i * len(rs) / k) for i in range(k + 1)]
+        out.extend(rs[a:b] for a, b in zip(bounds, bounds[1:]))
     return out
+
+
+#: Automatic batches: at most this many runs per chunk (bounds what a kill or
+#: a failed batch loses, and how long the progress bar waits), and at most
+#: ``AUTO_BATCH_BYTES`` of logs, at ``_LOG_BYTES`` per logged sample and episode
+#: (measured about 250 B for the planar 2-link arm; 1 KiB leaves room for
+#: six or seven joints with an estimator).
+MAX_AUTO_BATCH = 256
+AUTO_BATCH_BYTES = 512 * 2**20
+_LOG_BYTES = 1024
+
+
+def auto_batch(spec: SweepSpec, todo: list, slots: int) -> int:
+    """Runs per chunk when none is given: one chunk per worker slot, memory permitting.
+
+    A batched chunk costs a fixed Python overhead per time step plus a little
+    per episode (seed-002 scenario, 10 s at 1 kHz, one worker: 3.1 s for 25
+    runs, 4.6 s for 100, 5.7 s for 200; BENCHMARKS.md), so few large chunks
+    are fastest; one per slot keeps every worker busy.
+    """
+    if not todo:
+        return 1
+    samples = 1.0
+    for r in todo:
+        o = r.overrides
+        dur = float(o.get("duration", spec.base["duration"]))
+        dt = float(o.get("dt", spec.base["dt"]))
+        every = int(o.get("output.log_every", spec.base["output"]["log_every"]))
+        samples = max(samples, dur / dt / max(1, every) + 1)
+    cap = max(1, min(MAX_AUTO_BATCH, int(AUTO_BATCH_BYTES // (samples * _LOG_BYTES))))
+    return min(cap, math.ceil(len(todo) / max(1, slots)))
 
 
 def _exec_group(spec: SweepSpec, group: list):
@@ -395,8 +429,8 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers: int = 1, scheduler: str | No
     batch : int
         Up to this many runs that differ only in controller gains and seed
         are simulated together as one batched simulation (0 = automatic:
-        enough chunks to keep every worker busy, at most 64 runs each;
-        1 = never batch).  Batched results equal single runs.
+        one chunk per worker, see :func:`auto_batch`; 1 = never batch).
+        Batched results equal single runs.
     """
     out = Path(out_dir)
     reg_path = out / "registry.sqlite"
@@ -432,7 +466,7 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers: int = 1, scheduler: str | No
                         progress(finished, total, f"{finished}/{total} runs")
 
             n_par = engine.slots
-            size = batch if batch > 0 else max(1, min(64, math.ceil(len(todo) / (4 * n_par)) if n_par > 1 else 64))
+            size = batch if batch > 0 else auto_batch(spec, todo, n_par)
             engine.run(spec, _groups(spec, todo, size), _store_all)
             rows = reg.rows()
         finally:
