@@ -63,19 +63,27 @@ def child(a) -> None:
     # In the order `armtrack sweep` does it: workers first, so they start up while
     # the sweep file is read and checked.
     with start_engine(**kw) as engine:
+        if a.warmup:
+            # Warm: a small sweep first on the same workers (modules imported, Numba
+            # caches loaded), as on a cluster or an engine that has run sweeps before;
+            # only the second sweep is timed.
+            run_sweep(load_sweep(a.warmup), Path(a.out + "-warmup"), batch=a.batch, engine=engine)
+            t0 = time.perf_counter()
         rows = run_sweep(load_sweep(a.sweep), Path(a.out), batch=a.batch, engine=engine)
-    wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0
     assert all(r["status"] == "done" for r in rows), [r["error"] for r in rows if r["error"]][:3]
     print(json.dumps({"runs": len(rows), "wall": wall, "compute": sum(r["seconds"] for r in rows)}))
 
 
-def timed_child(sweep: Path, out: Path, engine: str, batch: int, scheduler: str | None = None):
+def timed_child(sweep: Path, out: Path, engine: str, batch: int, scheduler: str | None = None,
+                warmup: Path | None = None):
     import json
     import subprocess
     import sys
 
     cmd = [sys.executable, __file__, "--child", engine, "--sweep", str(sweep), "--out", str(out),
-           "--batch", str(batch)] + (["--scheduler", scheduler] if scheduler else [])
+           "--batch", str(batch)] + (["--scheduler", scheduler] if scheduler else []) \
+        + (["--warmup", str(warmup)] if warmup else [])
     r = subprocess.run(cmd, check=True, capture_output=True, text=True)
     d = json.loads(r.stdout.strip().splitlines()[-1])
     return d["runs"], d["wall"], d["compute"]
@@ -91,6 +99,7 @@ def main():
     ap.add_argument("--sweep", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     ap.add_argument("--scheduler", help=argparse.SUPPRESS)
+    ap.add_argument("--warmup", help=argparse.SUPPRESS)
     a = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if a.child:
@@ -109,12 +118,17 @@ def main():
         # fresh process, as `armtrack sweep` runs it: imports and cache loads count
         # for all three alike (in the workers for 2 and Dask, in-process for 1).
         (tmp / "warm").mkdir()
-        run_sweep(load_sweep(make_sweep(tmp / "warm", 10, 0.5)), tmp / "warm" / "out", batch=a.batch)
+        warm = make_sweep(tmp / "warm", 10, 0.5)
+        run_sweep(load_sweep(warm), tmp / "warm" / "out", batch=a.batch)
         res = {}
         B = a.batch
         engines = [("local, 1 worker", "1", 1, B), ("local, 2 workers", "2", 2, B),
                    ("Dask LocalCluster, 2 workers", "dask", 2, B),
                    ("Dask LocalCluster, 2 workers, DASK_WORKER_CONFIG", "dask-tuned", 2, B),
+                   # Warm workers (a sweep has run on them before): the engines' throughput
+                   # without their start-up.
+                   ("warm: local, 1 worker", "1w", 1, B), ("warm: local, 2 workers", "2w", 2, B),
+                   ("warm: Dask LocalCluster, 2 workers, DASK_WORKER_CONFIG", "dask-tunedw", 2, B),
                    # What `armtrack sweep` does by default (--batch 0: one chunk per worker).
                    ("local, 1 worker, automatic batches", "1", 1, 0),
                    ("local, 2 workers, automatic batches", "2", 2, 0),
@@ -124,6 +138,8 @@ def main():
             # would hand one engine the same slot (and bias) every time.
             for name, eng, _, batch in engines[rep % len(engines):] + engines[:rep % len(engines)]:
                 out = tmp / f"{eng}_{batch}_{rep}"
+                wu = warm if eng.endswith("w") else None
+                eng = eng.rstrip("w")
                 if eng.startswith("dask"):
                     # A fresh cluster each time (its start is not timed; its workers are
                     # as cold as the local ones).  "dask-tuned": armtrack's recommended worker
@@ -131,19 +147,21 @@ def main():
                     with dask.config.set(DASK_WORKER_CONFIG if eng == "dask-tuned" else {}), \
                             LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                          host="127.0.0.1", dashboard_address=None) as cl:
-                        r = timed_child(sweep, out, "dask", batch, cl.scheduler_address)
+                        r = timed_child(sweep, out, "dask", batch, cl.scheduler_address, wu)
                 else:
-                    r = timed_child(sweep, out, eng, batch)
+                    r = timed_child(sweep, out, eng, batch, warmup=wu)
                 res.setdefault(name, []).append(r)
         med = {name: sorted(v, key=lambda t: t[1])[len(v) // 2] for name, v in res.items()}
+        def base_of(name, batch):            # the 1-worker line with the same batching and warmth
+            return ("local, 1 worker, automatic batches" if not batch else
+                    "warm: local, 1 worker" if name.startswith("warm") else "local, 1 worker")
+
         base_wall = med["local, 1 worker"][1]
         rows = []
-        auto_wall = med["local, 1 worker, automatic batches"][1]
         for name, eng, workers, batch in engines:
             m, wall, compute = med[name]
             overhead = (wall - compute / workers) / m
-            ref = base_wall if batch else auto_wall
-            rows.append((name, m, f"{wall:.2f}", f"{m / wall:.1f}", f"{ref / wall:.2f}x",
+            rows.append((name, m, f"{wall:.2f}", f"{m / wall:.1f}", f"{med[base_of(name, batch)][1] / wall:.2f}x",
                          f"{1e3 * compute / m:.1f}", f"{1e3 * overhead:.1f}"))
         # Unbatched, on a subset, to show the cost per run without batching.
         sub = max(4, a.batch)
@@ -157,16 +175,16 @@ def main():
               f"engine a fresh process, median of {a.repeats} (engine order rotated); load average {load:.1f}",
               ["engine", "runs", "wall s", "runs / s", "speed-up vs 1 worker (same batching)", "compute ms / run",
                "overhead ms / run"], rows)
+        two = [(name, base_of(name, batch)) for name, _, w, batch in engines if w == 2]
         print("\nscaling vs 1 worker (target >= 1.8x): " + "; ".join(
-            f"{name}: {base_wall / med[name][1]:.2f}x" for name, _, w, b in engines if w == 2 and b))
+            f"{name}: {med[ref][1] / med[name][1]:.2f}x" for name, ref in two))
         if a.repeats > 1:
             # Paired per repeat: each engine against the 1-worker run of the same rotation,
             # minutes apart at most, so the machine's slow drift largely cancels.
-            base = [t[1] for t in res["local, 1 worker"]]
-            print("paired per repeat, median (min-max): " + "; ".join(
-                "{}: {:.2f}x ({:.2f}-{:.2f})".format(name, statistics.median(r), min(r), max(r))
-                for name, _, w, b in engines if w == 2 and b
-                for r in [[b / t[1] for b, t in zip(base, res[name])]]))
+            def paired(name, ref):
+                r = [t0[1] / t[1] for t0, t in zip(res[ref], res[name])]
+                return f"{name}: {statistics.median(r):.2f}x ({min(r):.2f}-{max(r):.2f})"
+            print("paired per repeat, median (min-max): " + "; ".join(paired(n, ref) for n, ref in two))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
