@@ -113,6 +113,43 @@ def test_chunks_are_balanced_and_auto_batch_is_one_chunk_per_slot(tmp_path):
     assert auto_batch(long, runs, 1) == (512 * 2**20) // (100001 * 1024) == 5
 
 
+def test_a_diverging_episode_leaves_the_batch_and_fails_as_it_does_alone(tmp_path, monkeypatch):
+    import armtrack.experiments.scenario as scenario_mod
+    import armtrack.experiments.sweep as sweep_mod
+
+    # Kd = 1e6 puts the closed loop far outside RK4's stability region at dt = 1 ms.
+    grid = {"controller.params.Kd": [[20.0, 20.0], [1e6, 1e6], [40.0, 40.0]]}
+    spec = load_sweep(_files(tmp_path, grid=grid, seeds=2))
+    single = run_sweep(spec, tmp_path / "single", batch=1)
+    calls = {"batch": 0, "single": 0}
+    real_batch, real_run = scenario_mod.run_metrics_batch, sweep_mod.execute_run
+
+    def count_batch(*a, **k):
+        calls["batch"] += 1
+        return real_batch(*a, **k)
+
+    def count_run(*a, **k):
+        calls["single"] += 1
+        return real_run(*a, **k)
+
+    monkeypatch.setattr(scenario_mod, "run_metrics_batch", count_batch)
+    monkeypatch.setattr(sweep_mod, "execute_run", count_run)
+    batched = run_sweep(spec, tmp_path / "batched", batch=64)
+    # Two episodes diverge: each is taken out and run alone, then the four others finish as one batch.
+    assert calls == {"batch": 3, "single": 2}
+    a = {r["id"]: r for r in single}
+    b = {r["id"]: r for r in batched}
+    assert sorted(r["status"] for r in a.values()) == ["done"] * 4 + ["failed"] * 2
+    for k in a:
+        assert b[k]["status"] == a[k]["status"] and b[k]["error"] == a[k]["error"]
+        if a[k]["status"] == "failed":
+            assert a[k]["overrides"]["controller.params.Kd"] == [1e6, 1e6]
+            assert "DivergenceError" in a[k]["error"] and "at t =" in a[k]["error"]
+        else:
+            for m in ("rms_error", "max_error", "final_error"):
+                assert b[k]["metrics"][m] == pytest.approx(a[k]["metrics"][m], rel=1e-9, abs=1e-12)
+
+
 def test_existing_registry_requires_resume(tmp_path):
     spec = load_sweep(_files(tmp_path, seeds=1))
     run_sweep(spec, tmp_path / "o")

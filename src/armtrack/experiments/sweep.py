@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from armtrack.errors import ArmtrackError, InputError
+from armtrack.errors import ArmtrackError, InputError, NumericalError
 from armtrack.fileio import atomic_write_text, read_toml
 
 __all__ = ["SweepSpec", "RunSpec", "load_sweep", "expand", "run_sweep", "start_engine", "Engine", "Registry", "set_path", "get_path"]
@@ -330,19 +330,34 @@ def execute_run(func: str, scenario: dict, run_id: str):
 def execute_batch(scenarios: list, overrides: list, run_ids: list):
     """Run a group of runs that differ only in batchable overrides as one batched simulation.
 
-    Falls back to one run at a time if the batched run fails for a reason
-    that is not the scenario's own (e.g. a controller parameter that cannot
-    take per-episode values), so a batch never hides a result.
+    An episode that diverges stops the batched simulation (with its index);
+    it is then run alone, so its result and error are a single run's, and the
+    batch goes on without it.  Any other failure of the batch (e.g. a
+    controller parameter that cannot take per-episode values) falls back to
+    one run at a time, so a batch never hides a result.
     """
     from armtrack.experiments.scenario import run_metrics_batch
 
-    t0 = time.perf_counter()
-    try:
-        mets = run_metrics_batch(scenarios, overrides)
-    except Exception:
-        return [execute_run(DEFAULT_FUNC, s, i) for s, i in zip(scenarios, run_ids)]
-    dt = (time.perf_counter() - t0) / len(run_ids)
-    return [(i, "done", m, None, dt) for i, m in zip(run_ids, mets)]
+    live, out = list(range(len(run_ids))), {}
+    while live:
+        t0 = time.perf_counter()
+        try:
+            mets = run_metrics_batch([scenarios[i] for i in live], [overrides[i] for i in live])
+        except NumericalError as e:
+            b = e.state.get("episode") if isinstance(e.state, dict) else None
+            if not isinstance(b, int) or not 0 <= b < len(live) or len(live) == 1:
+                break
+            i = live.pop(b)
+            out[i] = execute_run(DEFAULT_FUNC, scenarios[i], run_ids[i])
+            continue
+        except Exception:
+            break
+        dt = (time.perf_counter() - t0) / len(live)
+        out.update((i, (run_ids[i], "done", m, None, dt)) for i, m in zip(live, mets))
+        live = []
+    for i in live:                       # the batch failed for another reason: one at a time
+        out[i] = execute_run(DEFAULT_FUNC, scenarios[i], run_ids[i])
+    return [out[i] for i in range(len(run_ids))]
 
 
 def _groups(spec: SweepSpec, todo: list, size: int):
