@@ -3,17 +3,22 @@
     python benchmarks/sweep.py [--runs 200] [--batch 25] [--duration 10] [--repeats 3]
 
 1. local, 1 worker      2. local, 2 worker processes      3. Dask LocalCluster, 2 workers (loopback),
-with Dask's defaults and with ``armtrack.experiments.sweep.DASK_WORKER_CONFIG``; then 1-3 again
-with automatic batches (``--batch 0``, what ``armtrack sweep`` does: one chunk per worker).  Each engine runs in a fresh process
-(as ``armtrack sweep`` does), so imports and Numba cache loads count for all of them alike.
+with Dask's defaults and with ``armtrack.experiments.sweep.DASK_WORKER_CONFIG``.  Each engine
+runs in a fresh process, as ``armtrack sweep`` does (workers started first, then the sweep file
+read and checked), so imports and Numba cache loads count for all of them alike ("cold").
+"warm" lines time a second sweep on the same workers (a small sweep ran first), as on a
+cluster or a Python engine that has run sweeps before: the engines without their start-up.
+Last, 1-3 with automatic batches (``--batch 0``, the default of ``armtrack sweep``: one chunk
+per worker), and one chunk's cost against its size.
 
 The 200 runs are a grid of 20 gain pairs x 10 seeds of ``scenarios/seed002_ct.toml``.
 Runs that differ only in gains and seed share one batched simulation of
 ``--batch`` episodes (the same chunks in all three engines), so the scaling
-ratio measures the engines, not the batching.  A fourth line runs a few
+ratio measures the engines, not the batching.  Another line runs a few
 chunks unbatched (``--batch 1``) to show what batching buys per run.
 
-Printed: wall time, runs per second, speed-up against 1 worker, and the
+Printed: wall time, runs per second, speed-up against the 1-worker line with the same
+batching and warmth (and paired per repeat), and the
 overhead per run = (wall - compute inside the workers / workers) / runs.
 """
 
@@ -170,11 +175,25 @@ def main():
         rows.append((f"local, 1 worker, unbatched ({r1} runs)", r1, f"{wall1:.2f}", f"{r1 / wall1:.2f}",
                      f"{(base_wall / n) / (wall1 / r1):.2f}x per run", f"{1e3 * comp1 / r1:.1f}",
                      f"{1e3 * (wall1 - comp1) / r1:.1f}"))
+        # What one chunk costs against its size (one worker, warm, in this process):
+        # the reason automatic batches are one chunk per worker.
+        from armtrack.experiments.sweep import _exec_group, _groups, expand
+        runs = expand(spec)
+        sizes = []
+        for size in (25, 50, 100, 200):
+            if size <= len(runs):
+                g = _groups(spec, runs, size)[0]
+                t = time.perf_counter()
+                _exec_group(spec, g)
+                sizes.append((len(g), time.perf_counter() - t))
         load = os.getloadavg()[0]
         table(f"Sweep of {n} seed-002 runs ({a.duration:g} s each, batch {a.batch} unless automatic), each "
               f"engine a fresh process, median of {a.repeats} (engine order rotated); load average {load:.1f}",
               ["engine", "runs", "wall s", "runs / s", "speed-up vs 1 worker (same batching)", "compute ms / run",
                "overhead ms / run"], rows)
+        table("One chunk (one batched simulation) against its size, one worker, warm",
+              ["runs in the chunk", "wall s", "ms / run"],
+              [(k, f"{t:.2f}", f"{1e3 * t / k:.1f}") for k, t in sizes])
         two = [(name, base_of(name, batch)) for name, _, w, batch in engines if w == 2]
         print("\nscaling vs 1 worker (target >= 1.8x): " + "; ".join(
             f"{name}: {med[ref][1] / med[name][1]:.2f}x" for name, ref in two))
