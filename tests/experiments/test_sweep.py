@@ -113,41 +113,90 @@ def test_chunks_are_balanced_and_auto_batch_is_one_chunk_per_slot(tmp_path):
     assert auto_batch(long, runs, 1) == (512 * 2**20) // (100001 * 1024) == 5
 
 
-def test_a_diverging_episode_leaves_the_batch_and_fails_as_it_does_alone(tmp_path, monkeypatch):
+@pytest.fixture
+def calls(monkeypatch):
+    """Counts batched simulations and single runs of the sweeps run in this process."""
     import armtrack.experiments.scenario as scenario_mod
     import armtrack.experiments.sweep as sweep_mod
 
-    # Kd = 1e6 puts the closed loop far outside RK4's stability region at dt = 1 ms.
-    grid = {"controller.params.Kd": [[20.0, 20.0], [1e6, 1e6], [40.0, 40.0]]}
-    spec = load_sweep(_files(tmp_path, grid=grid, seeds=2))
-    single = run_sweep(spec, tmp_path / "single", batch=1)
-    calls = {"batch": 0, "single": 0}
+    n = {"batch": 0, "single": 0}
     real_batch, real_run = scenario_mod.run_metrics_batch, sweep_mod.execute_run
 
     def count_batch(*a, **k):
-        calls["batch"] += 1
+        n["batch"] += 1
         return real_batch(*a, **k)
 
     def count_run(*a, **k):
-        calls["single"] += 1
+        n["single"] += 1
         return real_run(*a, **k)
 
     monkeypatch.setattr(scenario_mod, "run_metrics_batch", count_batch)
     monkeypatch.setattr(sweep_mod, "execute_run", count_run)
+    return n
+
+
+def _assert_same_results(single, batched):
+    a = {r["id"]: r for r in single}
+    b = {r["id"]: r for r in batched}
+    assert a.keys() == b.keys()
+    for k in a:
+        assert b[k]["status"] == a[k]["status"] and b[k]["error"] == a[k]["error"]
+        if a[k]["status"] == "done":
+            for m in ("rms_error", "max_error", "final_error"):
+                assert b[k]["metrics"][m] == pytest.approx(a[k]["metrics"][m], rel=1e-9, abs=1e-12)
+    return a
+
+
+def test_a_diverging_episode_leaves_the_batch_and_fails_as_it_does_alone(tmp_path, calls):
+    # Kd = 1e6 puts the closed loop far outside RK4's stability region at dt = 1 ms.
+    grid = {"controller.params.Kd": [[20.0, 20.0], [1e6, 1e6], [40.0, 40.0]]}
+    spec = load_sweep(_files(tmp_path, grid=grid, seeds=2))
+    single = run_sweep(spec, tmp_path / "single", batch=1)
+    calls.update(batch=0, single=0)
     batched = run_sweep(spec, tmp_path / "batched", batch=64)
     # Two episodes diverge: each is taken out and run alone, then the four others finish as one batch.
     assert calls == {"batch": 3, "single": 2}
-    a = {r["id"]: r for r in single}
-    b = {r["id"]: r for r in batched}
+    a = _assert_same_results(single, batched)
     assert sorted(r["status"] for r in a.values()) == ["done"] * 4 + ["failed"] * 2
-    for k in a:
-        assert b[k]["status"] == a[k]["status"] and b[k]["error"] == a[k]["error"]
-        if a[k]["status"] == "failed":
-            assert a[k]["overrides"]["controller.params.Kd"] == [1e6, 1e6]
-            assert "DivergenceError" in a[k]["error"] and "at t =" in a[k]["error"]
-        else:
-            for m in ("rms_error", "max_error", "final_error"):
-                assert b[k]["metrics"][m] == pytest.approx(a[k]["metrics"][m], rel=1e-9, abs=1e-12)
+    for r in a.values():
+        if r["status"] == "failed":
+            assert r["overrides"]["controller.params.Kd"] == [1e6, 1e6]
+            assert "DivergenceError" in r["error"] and "at t =" in r["error"]
+
+
+def test_payload_and_noise_sweeps_are_one_batched_simulation(tmp_path, calls):
+    # A robot payload (an extra event ahead of the file's disturbances), torque noise
+    # and a payload step; the noise level and the step's mass vary per episode.
+    base = dict(SCEN, robot={"model": "planar2", "payload": 0.1},
+                disturbances=[{"type": "torque_noise", "std": 0.5}, {"type": "payload_step", "t": 0.1, "mass": 0.0}])
+    (tmp_path / "base.toml").write_text(tomli_w.dumps(base))
+    (tmp_path / "sweep.toml").write_text(tomli_w.dumps({"scenario": "base.toml", "seeds": 2, "grid": {
+        "disturbances[0].std": [0.1, [2.0, 0.5]], "disturbances[1].mass": [0.0, 1.5]}}))
+    spec = load_sweep(tmp_path / "sweep.toml")
+    single = run_sweep(spec, tmp_path / "single", batch=1)
+    calls.update(batch=0, single=0)
+    batched = run_sweep(spec, tmp_path / "batched", batch=64)
+    assert calls == {"batch": 1, "single": 0}
+    a = _assert_same_results(single, batched)
+    assert len({round(r["metrics"]["rms_error"], 9) for r in a.values()}) == 8    # every episode its own
+
+
+def test_closed_form_model_payload_sweep_is_batched(tmp_path, calls):
+    import tomllib
+
+    base = tomllib.loads((ROOT / "scenarios" / "seed002_ct.toml").read_text())
+    base.update(duration=6.0, metrics={"threshold": 0.01, "window": [4.5, 6.0]})   # the step is at 4 s
+    (tmp_path / "base.toml").write_text(tomli_w.dumps(base))
+    (tmp_path / "sweep.toml").write_text(tomli_w.dumps({"scenario": "base.toml", "seeds": 1, "grid": {
+        "disturbances[0].mass": [0.0, 0.5, 2.0]}}))
+    spec = load_sweep(tmp_path / "sweep.toml")
+    single = run_sweep(spec, tmp_path / "single", batch=1)
+    calls.update(batch=0, single=0)
+    batched = run_sweep(spec, tmp_path / "batched", batch=64)
+    assert calls == {"batch": 1, "single": 0}
+    a = _assert_same_results(single, batched)
+    peak = {r["overrides"]["disturbances[0].mass"]: r["metrics"]["payload_peak_error"] for r in a.values()}
+    assert peak[0.0] < peak[0.5] < peak[2.0]        # a heavier unmodelled payload: a larger error
 
 
 def test_existing_registry_requires_resume(tmp_path):

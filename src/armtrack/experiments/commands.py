@@ -156,8 +156,9 @@ def compare(runs):
 @click.option("--scheduler", default=None, help="tcp://HOST:PORT of a Dask distributed scheduler.")
 @click.option("--resume", is_flag=True, help="Continue a sweep: skip the runs its registry holds.")
 @click.option("--batch", type=click.IntRange(0, 100_000), default=0, show_default=True,
-              help="Runs differing only in gains/seed simulated together (0 = automatic: one chunk per "
-                   "worker, at most 256 runs; smaller = finer progress and resume; 1 = never).")
+              help="Runs differing only in gains, payloads, noise levels, wrenches or seed simulated "
+                   "together (0 = automatic: one chunk per worker, at most 256 runs; smaller = finer "
+                   "progress and resume; 1 = never).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def sweep(sweep_file, out, workers, scheduler, resume, batch, quiet):
     """Run a parameter sweep / Monte Carlo over a scenario.

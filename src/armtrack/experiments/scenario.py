@@ -57,6 +57,7 @@ import copy
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -752,9 +753,16 @@ def metrics_of(sc: Scenario, log) -> dict:
     return out
 
 
+#: Disturbance fields that may differ between the episodes of one batched run
+#: (the schedule takes a (B,) mass, a (B, n) std and (B, 6) wrenches), with
+#: each episode's shape.  Times (t, t_on, t_off) are shared.
+_DIST_FIELD = re.compile(r"disturbances\[(\d+)\]\.(mass|std|wrench|impulse)$")
+
+
 def _batchable(path: str, value) -> bool:
-    """Overrides that can vary across the episodes of one batched simulation."""
-    if not path.startswith("controller.params."):
+    """Overrides that can vary across the episodes of one batched simulation:
+    controller parameters, and payload masses, torque-noise levels and wrenches."""
+    if not (path.startswith("controller.params.") or _DIST_FIELD.match(path)):
         return False
     if isinstance(value, bool):
         return False
@@ -765,7 +773,7 @@ def _batchable(path: str, value) -> bool:
 
 
 def run_metrics_batch(specs: list, overrides: list) -> list:
-    """Simulate runs that differ only in controller gains and seed as ONE batched simulation.
+    """Simulate runs that differ only in batchable overrides and seed as ONE batched simulation.
 
     Parameters
     ----------
@@ -784,19 +792,28 @@ def run_metrics_batch(specs: list, overrides: list) -> list:
     Bn = len(specs)
     paths = sorted({p for o in overrides for p in o})
     sc = build(base, B=Bn)
-    kw = {}
+    kw, dist = {}, {}
+    first = len(sc.disturbances) - len(base["disturbances"])   # a robot.payload comes first
     for p in paths:
+        m = _DIST_FIELD.match(p)
+        if m:
+            field = m.group(2)
+            shape = {"mass": (), "std": (sc.robot.n,)}.get(field, (6,))
+            dist.setdefault(first + int(m.group(1)), {})[field] = np.stack(
+                [np.broadcast_to(np.asarray(o[p], float), shape) for o in overrides])
+            continue
         field = p.split(".", 2)[2]
         vals = [np.atleast_1d(np.asarray(o[p], float)) for o in overrides]
         kw[field] = np.stack([np.broadcast_to(v, (max(len(x) for x in vals),)) for v in vals])
     params = dataclasses.replace(sc.params, **kw) if kw else sc.params
+    events = [dataclasses.replace(ev, **dist[i]) if i in dist else ev for i, ev in enumerate(sc.disturbances)]
     from armtrack.sim import simulate
     ckw = {}
     if "rate" in base["controller"]:
         ckw["control_rate"] = base["controller"]["rate"]
     log = simulate(sc.robot, sc.family, params, sc.reference, base["duration"], q0=sc.q0, qd0=sc.qd0, B=Bn,
                    plant=sc.plant, dt=base["dt"], integrator=base["plant"]["integrator"],
-                   disturbances=sc.disturbances, controller_inertials=sc.controller_inertials,
+                   disturbances=events, controller_inertials=sc.controller_inertials,
                    seed=[s["seed"] for s in specs], log_every=base["output"]["log_every"], **ckw)
     return metrics_per_episode(sc, log)
 

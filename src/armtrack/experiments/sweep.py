@@ -442,7 +442,8 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers: int = 1, scheduler: str | No
         registry is an error (nothing is overwritten silently).
     progress : callable(done, total, text), optional
     batch : int
-        Up to this many runs that differ only in controller gains and seed
+        Up to this many runs that differ only in controller gains, payload
+        masses, torque-noise levels, wrenches and seed
         are simulated together as one batched simulation (0 = automatic:
         one chunk per worker, see :func:`auto_batch`; 1 = never batch).
         Batched results equal single runs.
