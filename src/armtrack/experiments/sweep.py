@@ -394,9 +394,9 @@ def auto_batch(spec: SweepSpec, todo: list, slots: int) -> int:
     """Runs per chunk when none is given: one chunk per worker slot, memory permitting.
 
     A batched chunk costs a fixed Python overhead per time step plus a little
-    per episode (seed-002 scenario, 10 s at 1 kHz, one worker: 3.1 s for 25
-    runs, 4.6 s for 100, 5.7 s for 200; BENCHMARKS.md), so few large chunks
-    are fastest; one per slot keeps every worker busy.
+    per episode (seed-002 scenario, 10 s at 1 kHz, one worker: 3.1 s for one
+    run, 3.7 s for 25, 4.4 s for 100, 6.1 s for 200; BENCHMARKS.md), so few
+    large chunks are fastest; one per slot keeps every worker busy.
     """
     if not todo:
         return 1
