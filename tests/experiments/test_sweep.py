@@ -199,6 +199,22 @@ def test_closed_form_model_payload_sweep_is_batched(tmp_path, calls):
     assert peak[0.0] < peak[0.5] < peak[2.0]        # a heavier unmodelled payload: a larger error
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_progress_moves_inside_a_chunk_and_never_backwards(tmp_path, workers):
+    f = _files(tmp_path, seeds=2, extra=None)
+    base = dict(SCEN, duration=4.0)                 # chunks of a second or more: several polls each
+    (tmp_path / "base.toml").write_text(tomli_w.dumps(base))
+    seen = []
+    rows = run_sweep(load_sweep(f), tmp_path / "o", workers=workers, batch=3,
+                     progress=lambda d, t, txt="": seen.append((d, t, txt)))
+    assert all(r["status"] == "done" for r in rows) and len(rows) == 6
+    done = [d for d, _, _ in seen]
+    assert done == sorted(done) and done[0] == 0 and done[-1] == 6 and {t for _, t, _ in seen} == {6}
+    inside = [d for d in done if 0 < d < 3]         # the first chunk, before it finished
+    assert inside and any(d != int(d) for d in inside)
+    assert seen[-1][2] == "6/6 runs"
+
+
 def test_existing_registry_requires_resume(tmp_path):
     spec = load_sweep(_files(tmp_path, seeds=1))
     run_sweep(spec, tmp_path / "o")

@@ -165,6 +165,21 @@ def test_decimated_log_is_a_subsample(liu):
     np.testing.assert_array_equal(dec.tau, full.tau[::10])
 
 
+def test_progress_reports_fractions_of_the_run(puma):
+    ref = sine_ref(Q0P, 0.3, np.array([1.0, 0.8, 1.2, 1.5, 1.1, 0.9]))
+    p = PDParams(Kp=100.0, Kd=10.0, gravity_comp=True)
+    for fast in (False, True):
+        seen = []
+        a = simulate(puma, PD, p, ref, q0=Q0P[None], duration=0.2, fast=fast, progress=seen.append)
+        b = simulate(puma, PD, p, ref, q0=Q0P[None], duration=0.2, fast=fast)
+        np.testing.assert_array_equal(a.q, b.q)                    # reporting changes nothing
+        assert seen == sorted(seen) and seen[-1] == 1.0
+        if fast:
+            assert seen == [1.0]                                   # the fused loop: its end only
+        else:
+            assert 100 <= len(seen) <= 103 and seen[0] == 0.0      # about every 1 % of 200 steps
+
+
 # ---------------------------------------------------------------- divergence
 def test_huge_gain_diverges_and_writes_nothing(liu, tmp_path):
     with pytest.raises(DivergenceError) as ei:

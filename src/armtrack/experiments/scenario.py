@@ -772,7 +772,7 @@ def _batchable(path: str, value) -> bool:
                                                      for x in value)
 
 
-def run_metrics_batch(specs: list, overrides: list) -> list:
+def run_metrics_batch(specs: list, overrides: list, progress=None) -> list:
     """Simulate runs that differ only in batchable overrides and seed as ONE batched simulation.
 
     Parameters
@@ -780,6 +780,8 @@ def run_metrics_batch(specs: list, overrides: list) -> list:
     specs : list of resolved scenarios (identical but for ``overrides`` and ``seed``)
     overrides : list of dict
         Each run's overrides; every path is batchable (see :func:`_batchable`).
+    progress : callable(fraction), optional
+        Passed to :func:`armtrack.sim.simulate`.
 
     Returns
     -------
@@ -814,7 +816,8 @@ def run_metrics_batch(specs: list, overrides: list) -> list:
     log = simulate(sc.robot, sc.family, params, sc.reference, base["duration"], q0=sc.q0, qd0=sc.qd0, B=Bn,
                    plant=sc.plant, dt=base["dt"], integrator=base["plant"]["integrator"],
                    disturbances=events, controller_inertials=sc.controller_inertials,
-                   seed=[s["seed"] for s in specs], log_every=base["output"]["log_every"], **ckw)
+                   seed=[s["seed"] for s in specs], log_every=base["output"]["log_every"],
+                   progress=progress, **ckw)
     return metrics_per_episode(sc, log)
 
 

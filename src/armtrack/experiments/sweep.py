@@ -327,22 +327,24 @@ def execute_run(func: str, scenario: dict, run_id: str):
             time.perf_counter() - t0
 
 
-def execute_batch(scenarios: list, overrides: list, run_ids: list):
+def execute_batch(scenarios: list, overrides: list, run_ids: list, progress=None):
     """Run a group of runs that differ only in batchable overrides as one batched simulation.
 
     An episode that diverges stops the batched simulation (with its index);
     it is then run alone, so its result and error are a single run's, and the
     batch goes on without it.  Any other failure of the batch (e.g. a
     controller parameter that cannot take per-episode values) falls back to
-    one run at a time, so a batch never hides a result.
+    one run at a time, so a batch never hides a result.  ``progress(runs)``,
+    if given, is told how many of the group's runs are done (a float).
     """
     from armtrack.experiments.scenario import run_metrics_batch
 
     live, out = list(range(len(run_ids))), {}
     while live:
         t0 = time.perf_counter()
+        cb = None if progress is None else (lambda f, a=len(out), m=len(live): progress(a + f * m))
         try:
-            mets = run_metrics_batch([scenarios[i] for i in live], [overrides[i] for i in live])
+            mets = run_metrics_batch([scenarios[i] for i in live], [overrides[i] for i in live], progress=cb)
         except NumericalError as e:
             b = e.state.get("episode") if isinstance(e.state, dict) else None
             if not isinstance(b, int) or not 0 <= b < len(live) or len(live) == 1:
@@ -411,13 +413,38 @@ def auto_batch(spec: SweepSpec, todo: list, slots: int) -> int:
     return min(cap, math.ceil(len(todo) / max(1, slots)))
 
 
-def _exec_group(spec: SweepSpec, group: list):
+def _exec_group(spec: SweepSpec, group: list, progress=None):
+    """Run one chunk; ``progress(runs)`` is told how many of its runs are done."""
     # One thread per worker in every engine (a Dask worker does not limit Numba).
     with _single_thread():
         if len(group) == 1 or spec.func != DEFAULT_FUNC:
-            return [execute_run(spec.func, r.scenario(spec.base), r.id) for r in group]
+            out = []
+            for r in group:
+                out.append(execute_run(spec.func, r.scenario(spec.base), r.id))
+                if progress is not None:
+                    progress(len(out))
+            return out
         return execute_batch([r.scenario(spec.base) for r in group], [
-            {p: v for p, v in r.overrides.items()} for r in group], [r.id for r in group])
+            {p: v for p, v in r.overrides.items()} for r in group], [r.id for r in group], progress)
+
+
+#: In a local worker process: (shared array, this worker's slot) where it posts
+#: how many runs of its current chunk are done, for the parent's progress bar.
+_SLOT = None
+
+
+def _exec_in_worker(spec: SweepSpec, group: list):
+    if _SLOT is None:
+        return _exec_group(spec, group)
+    arr, i = _SLOT
+
+    def report(x):
+        arr[i] = x
+
+    try:
+        return _exec_group(spec, group, report)
+    finally:
+        arr[i] = 0.0            # before the result is sent: the parent never counts a chunk twice
 
 
 def run_sweep(spec: SweepSpec, out_dir, *, workers: int = 1, scheduler: str | None = None,
@@ -470,20 +497,27 @@ def run_sweep(spec: SweepSpec, out_dir, *, workers: int = 1, scheduler: str | No
             todo = [r for r in runs if r.id not in done]
             total, finished = len(runs), len(runs) - len(todo)
             by_id = {r.id: r for r in todo}
-            if progress:
-                progress(finished, total, f"{finished}/{total} runs")
+            shown = float(finished)
+
+            def _show(running=0.0):
+                # Finished runs plus what the chunks in flight report; never backwards.
+                nonlocal shown
+                if progress:
+                    shown = max(shown, finished + running)
+                    progress(shown, total, f"{finished}/{total} runs")
+
+            _show()
 
             def _store_all(results):
                 nonlocal finished
                 for rid, status, metrics, err, sec in results:
                     reg.record(by_id[rid], status, metrics, err, sec)
                     finished += 1
-                    if progress:
-                        progress(finished, total, f"{finished}/{total} runs")
+                    _show()
 
             n_par = engine.slots
             size = batch if batch > 0 else auto_batch(spec, todo, n_par)
-            engine.run(spec, _groups(spec, todo, size), _store_all)
+            engine.run(spec, _groups(spec, todo, size), _store_all, _show if progress else None)
             rows = reg.rows()
         finally:
             reg.close()
@@ -525,12 +559,17 @@ _SINGLE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_
                   "NUMBA_NUM_THREADS": "1"}
 
 
-def _worker_init():
+def _worker_init(slots=None, counter=None):
     import os
     os.environ.update(_SINGLE_THREAD)
     ctx = _single_thread()
     ctx.__enter__()          # for the worker's whole life
     globals()["_WORKER_LIMITS"] = ctx
+    if slots is not None:
+        with counter.get_lock():
+            i = counter.value
+            counter.value += 1
+        globals()["_SLOT"] = (slots, i) if i < len(slots) else None
 
 
 #: Imported once by the fork server (imports only: nothing here starts a thread),
@@ -630,15 +669,19 @@ class Engine:
             n = 0
         return max(2, n)
 
-    def run(self, spec, groups, store):
-        """Execute the groups; ``store(results)`` is called here, in order of completion."""
+    def run(self, spec, groups, store, running=None):
+        """Execute the groups; ``store(results)`` is called here, in order of completion.
+
+        ``running(runs)``, if given, is told how many runs of the chunks in
+        flight are done (this process and local workers; Dask reports whole chunks).
+        """
         if self.kind == "inline":
             # One worker = one thread, as in the process pool and on Dask.
             with _single_thread():
                 for g in groups:
-                    store(_exec_group(spec, g))
+                    store(_exec_group(spec, g, running))
         elif self.kind == "local":
-            self._run_processes(spec, groups, store)
+            self._run_processes(spec, groups, store, running)
         else:
             self._run_dask(spec, groups, store)
 
@@ -665,22 +708,27 @@ class Engine:
         # matrix products were measured 10-20x slower that way).  The pool starts
         # its processes lazily, so the limits are applied by an initializer in
         # each worker rather than through the parent's environment.
-        self._ex = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_worker_init)
+        # Each worker posts its chunk's progress in its own slot of a shared array.
+        self._slots = ctx.Array("d", self.workers, lock=False)
+        self._ex = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_worker_init,
+                                       initargs=(self._slots, ctx.Value("i", 0)))
 
-    def _run_processes(self, spec, groups, store):
+    def _run_processes(self, spec, groups, store, running=None):
         from concurrent.futures import FIRST_COMPLETED, wait
 
         ex, pending, it = self._ex, set(), iter(groups)
         # Keep a bounded window of work in flight so memory stays flat.
         for g in itertools.islice(it, 2 * self.workers):
-            pending.add(ex.submit(_exec_group, spec, g))
+            pending.add(ex.submit(_exec_in_worker, spec, g))
         while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            finished, pending = wait(pending, timeout=0.25 if running else None, return_when=FIRST_COMPLETED)
             for fut in finished:
                 store(fut.result())
                 nxt = next(it, None)
                 if nxt is not None:
-                    pending.add(ex.submit(_exec_group, spec, nxt))
+                    pending.add(ex.submit(_exec_in_worker, spec, nxt))
+            if running is not None:
+                running(sum(self._slots))
 
     # -- Dask
     def _connect(self, scheduler, cluster, timeout):

@@ -156,7 +156,7 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
              sensor_delay: int = 0, actuator_delay: int = 0, disturbances=(),
              controller_robot=None, controller_inertials=None, seed=0, log_every: int = 1,
              qd_bound: float = 1e3, energy_bound: float | None = None, log_tool: bool = True,
-             run_dir=None, fast: str | bool = "auto") -> RunLog:
+             run_dir=None, fast: str | bool = "auto", progress=None) -> RunLog:
     """Simulate B closed-loop episodes in one set of arrays.
 
     Parameters
@@ -209,6 +209,9 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
         (and ``B <= FAST_AUTO_MAX_B`` if that is set); True requires it,
         False forbids it.  Large B runs episodes in SIMD lanes
         (:mod:`armtrack.sim._numba_soa`).
+    progress : callable(fraction), optional
+        Called with the fraction of time steps done, about every 1 % (the
+        fused loop reports only its end).
 
     Returns
     -------
@@ -296,8 +299,10 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
         log = _run_numpy(robot, family, params, reference, plant, q0, qd0, B, N, dt, step_fn,
                          kc, ks, ke, estimator, sensor_delay, actuator_delay, sched, c_robot,
                          controller_inertials, ctrl_rng, est_rng, log_every, qd_bound, energy_bound,
-                         meta)
+                         meta, progress)
     meta["fast"] = bool(use_fast)
+    if progress is not None:
+        progress(1.0)
     _finish(log, robot, reference, log_tool, meta)
     if run_dir is not None:
         log.save(run_dir)
@@ -350,7 +355,7 @@ def _check(t, x, q, qd, qd_bound):
 
 def _run_numpy(robot, family, params, reference, plant, q0, qd0, B, N, dt, step_fn, kc, ks, ke,
                estimator, sensor_delay, actuator_delay, sched, c_robot, c_inertials, ctrl_rng,
-               est_rng, log_every, qd_bound, energy_bound, meta) -> RunLog:
+               est_rng, log_every, qd_bound, energy_bound, meta, progress=None) -> RunLog:
     n = robot.n
     cstate = family.init(params, c_robot, B, ctrl_rng, inertials=c_inertials)
     est_state = estimator.init(c_robot, B, est_rng) if estimator is not None else None
@@ -371,8 +376,11 @@ def _run_numpy(robot, family, params, reference, plant, q0, qd0, B, N, dt, step_
     meas = est = None
     est_extra = {}
     env = PlantEnv()
+    every = max(1, N // 100)
     for k in range(N + 1):
         t = k * dt
+        if progress is not None and k % every == 0:
+            progress(k / max(N, 1))
         q, qd = plant.measured(x, u_prev)
         err = _check(t, x, q, qd, qd_bound)
         if err is not None:
