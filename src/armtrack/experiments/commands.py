@@ -157,8 +157,8 @@ def compare(runs):
 @click.option("--resume", is_flag=True, help="Continue a sweep: skip the runs its registry holds.")
 @click.option("--batch", type=click.IntRange(0, 100_000), default=0, show_default=True,
               help="Runs differing only in gains, payloads, noise levels, wrenches or seed simulated "
-                   "together (0 = automatic: one chunk per worker, at most 256 runs; smaller = finer "
-                   "progress and resume; 1 = never).")
+                   "together (0 = automatic: one chunk per worker, at most 256 runs; smaller = less lost "
+                   "if the sweep is killed before --resume; 1 = never).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar.")
 def sweep(sweep_file, out, workers, scheduler, resume, batch, quiet):
     """Run a parameter sweep / Monte Carlo over a scenario.
