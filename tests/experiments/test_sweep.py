@@ -30,8 +30,8 @@ SCEN = {
 }
 
 
-def _files(tmp_path, grid=None, seeds=2, extra=None):
-    (tmp_path / "base.toml").write_text(tomli_w.dumps(SCEN))
+def _files(tmp_path, grid=None, seeds=2, extra=None, base=None):
+    (tmp_path / "base.toml").write_text(tomli_w.dumps(base or SCEN))
     sw = {"scenario": "base.toml", "seeds": seeds,
           "grid": grid or {"controller.params.Kp": [[50.0, 50.0], [100.0, 100.0], [200.0, 200.0]]}}
     sw.update(extra or {})
@@ -147,16 +147,21 @@ def _assert_same_results(single, batched):
     return a
 
 
-def test_a_diverging_episode_leaves_the_batch_and_fails_as_it_does_alone(tmp_path, calls):
-    # Kd = 1e6 puts the closed loop far outside RK4's stability region at dt = 1 ms.
-    grid = {"controller.params.Kd": [[20.0, 20.0], [1e6, 1e6], [40.0, 40.0]]}
-    spec = load_sweep(_files(tmp_path, grid=grid, seeds=2))
+def _single_and_batched(tmp_path, spec, calls):
+    """Run the sweep one run at a time, then batched (``calls`` counts the batched sweep
+    only); check they agree and return the single runs by id."""
     single = run_sweep(spec, tmp_path / "single", batch=1)
     calls.update(batch=0, single=0)
     batched = run_sweep(spec, tmp_path / "batched", batch=64)
+    return _assert_same_results(single, batched)
+
+
+def test_a_diverging_episode_leaves_the_batch_and_fails_as_it_does_alone(tmp_path, calls):
+    # Kd = 1e6 puts the closed loop far outside RK4's stability region at dt = 1 ms.
+    grid = {"controller.params.Kd": [[20.0, 20.0], [1e6, 1e6], [40.0, 40.0]]}
+    a = _single_and_batched(tmp_path, load_sweep(_files(tmp_path, grid=grid, seeds=2)), calls)
     # Two episodes diverge: each is taken out and run alone, then the four others finish as one batch.
     assert calls == {"batch": 3, "single": 2}
-    a = _assert_same_results(single, batched)
     assert sorted(r["status"] for r in a.values()) == ["done"] * 4 + ["failed"] * 2
     for r in a.values():
         if r["status"] == "failed":
@@ -169,15 +174,9 @@ def test_payload_and_noise_sweeps_are_one_batched_simulation(tmp_path, calls):
     # and a payload step; the noise level and the step's mass vary per episode.
     base = dict(SCEN, robot={"model": "planar2", "payload": 0.1},
                 disturbances=[{"type": "torque_noise", "std": 0.5}, {"type": "payload_step", "t": 0.1, "mass": 0.0}])
-    (tmp_path / "base.toml").write_text(tomli_w.dumps(base))
-    (tmp_path / "sweep.toml").write_text(tomli_w.dumps({"scenario": "base.toml", "seeds": 2, "grid": {
-        "disturbances[0].std": [0.1, [2.0, 0.5]], "disturbances[1].mass": [0.0, 1.5]}}))
-    spec = load_sweep(tmp_path / "sweep.toml")
-    single = run_sweep(spec, tmp_path / "single", batch=1)
-    calls.update(batch=0, single=0)
-    batched = run_sweep(spec, tmp_path / "batched", batch=64)
+    grid = {"disturbances[0].std": [0.1, [2.0, 0.5]], "disturbances[1].mass": [0.0, 1.5]}
+    a = _single_and_batched(tmp_path, load_sweep(_files(tmp_path, grid=grid, base=base)), calls)
     assert calls == {"batch": 1, "single": 0}
-    a = _assert_same_results(single, batched)
     assert len({round(r["metrics"]["rms_error"], 9) for r in a.values()}) == 8    # every episode its own
 
 
@@ -186,24 +185,17 @@ def test_closed_form_model_payload_sweep_is_batched(tmp_path, calls):
 
     base = tomllib.loads((ROOT / "scenarios" / "seed002_ct.toml").read_text())
     base.update(duration=6.0, metrics={"threshold": 0.01, "window": [4.5, 6.0]})   # the step is at 4 s
-    (tmp_path / "base.toml").write_text(tomli_w.dumps(base))
-    (tmp_path / "sweep.toml").write_text(tomli_w.dumps({"scenario": "base.toml", "seeds": 1, "grid": {
-        "disturbances[0].mass": [0.0, 0.5, 2.0]}}))
-    spec = load_sweep(tmp_path / "sweep.toml")
-    single = run_sweep(spec, tmp_path / "single", batch=1)
-    calls.update(batch=0, single=0)
-    batched = run_sweep(spec, tmp_path / "batched", batch=64)
+    grid = {"disturbances[0].mass": [0.0, 0.5, 2.0]}
+    a = _single_and_batched(tmp_path, load_sweep(_files(tmp_path, grid=grid, seeds=1, base=base)), calls)
     assert calls == {"batch": 1, "single": 0}
-    a = _assert_same_results(single, batched)
     peak = {r["overrides"]["disturbances[0].mass"]: r["metrics"]["payload_peak_error"] for r in a.values()}
     assert peak[0.0] < peak[0.5] < peak[2.0]        # a heavier unmodelled payload: a larger error
 
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_progress_moves_inside_a_chunk_and_never_backwards(tmp_path, workers):
-    f = _files(tmp_path, seeds=2, extra=None)
-    base = dict(SCEN, duration=4.0)                 # chunks of a second or more: several polls each
-    (tmp_path / "base.toml").write_text(tomli_w.dumps(base))
+    # Chunks of a second or more: several polls each.
+    f = _files(tmp_path, seeds=2, base=dict(SCEN, duration=4.0))
     seen = []
     rows = run_sweep(load_sweep(f), tmp_path / "o", workers=workers, batch=3,
                      progress=lambda d, t, txt="": seen.append((d, t, txt)))
