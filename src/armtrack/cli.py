@@ -15,10 +15,48 @@ from armtrack import __version__
 from armtrack.errors import ArmtrackError
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+# Commands whose positional values are numbers: "-1.57" is a value, not an option.
+NUMBERS = {**CONTEXT, "ignore_unknown_options": True}
+
+
+#: Exit status of an unexpected internal error (BSD ``EX_SOFTWARE``); 2 is bad input.
+EXIT_INTERNAL = 70
+
+
+def _os_error_line(e: OSError) -> str:
+    from armtrack.errors import _short
+
+    where = f"{_short(e.filename)}: " if e.filename else ""
+    return f"{where}{e.strerror or e}"
+
+
+def _crash_report(e: BaseException, argv) -> str:
+    """Write the full traceback of an unexpected error to a file; return its path."""
+    import os
+    import platform
+    import tempfile
+    import time
+    import traceback
+
+    text = (f"armtrack {__version__} internal error\n"
+            f"command: armtrack {' '.join(argv)}\n"
+            f"python {sys.version.split()[0]}, numpy {np.__version__}, {platform.platform()}\n"
+            f"time: {time.strftime('%Y-%m-%d %H:%M:%S')}\n\n"
+            + "".join(traceback.format_exception(e)))
+    fd, path = tempfile.mkstemp(prefix=f"armtrack-crash-{time.strftime('%Y%m%d-%H%M%S')}-", suffix=".txt")
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    return path
 
 
 class ArmtrackGroup(click.Group):
-    """Click group that turns armtrack errors into exit status 2."""
+    """Click group at the CLI boundary.
+
+    An armtrack error (bad input) and an operating-system error on a user's
+    path print one line and exit with status 2.  Anything else is a bug: one
+    line saying where the full report was written, exit status
+    :data:`EXIT_INTERNAL`; ``armtrack --debug ...`` shows the traceback instead.
+    """
 
     def invoke(self, ctx):
         try:
@@ -26,11 +64,30 @@ class ArmtrackGroup(click.Group):
         except ArmtrackError as e:
             click.echo(f"armtrack: error: {e}", err=True)
             ctx.exit(2)
+        except (click.exceptions.Exit, click.ClickException, click.Abort):
+            raise
+        except OSError as e:
+            if ctx.params.get("debug"):
+                raise
+            click.echo(f"armtrack: error: {_os_error_line(e)}", err=True)
+            ctx.exit(2)
+        except Exception as e:
+            if ctx.params.get("debug"):
+                raise
+            try:
+                where = f"the full report is in {_crash_report(e, sys.argv[1:])}"
+            except OSError:
+                where = "no report could be written"
+            msg = str(e).splitlines()[0][:300] if str(e) else ""
+            click.echo(f"armtrack: internal error: {type(e).__name__}{': ' + msg if msg else ''} "
+                       f"(a bug in armtrack; {where}; 'armtrack --debug ...' shows the traceback)", err=True)
+            ctx.exit(EXIT_INTERNAL)
 
 
 @click.group(cls=ArmtrackGroup, context_settings=CONTEXT)
 @click.version_option(__version__, "-V", "--version", prog_name="armtrack")
-def cli():
+@click.option("--debug", is_flag=True, help="Show the full traceback of an unexpected error.")
+def cli(debug):
     """armtrack: trajectory tracking for serial manipulators.
 
     \b
@@ -83,7 +140,7 @@ def _fmt_pose(T):
     return "\n".join(lines)
 
 
-@cli.command(context_settings=CONTEXT)
+@cli.command(context_settings=NUMBERS)
 @click.argument("model")
 @click.argument("q", nargs=-1, type=float, required=True)
 @click.option("--deg", is_flag=True, help="Joint angles are in degrees (revolute joints).")
@@ -111,7 +168,7 @@ def fk(model, q, deg):
     click.echo(_fmt_pose(fkine(robot, qv)))
 
 
-@cli.command(context_settings=CONTEXT)
+@cli.command(context_settings=NUMBERS)
 @click.argument("model")
 @click.argument("pose", nargs=-1, type=float, required=True)
 @click.option("--deg", is_flag=True, help="Angles (roll pitch yaw in, solutions out) in degrees.")

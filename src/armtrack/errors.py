@@ -4,6 +4,12 @@ print one clear line and exit with status 2 instead of a traceback."""
 from __future__ import annotations
 
 
+def _short(s, limit: int = 200) -> str:
+    """A file name or field for a one-line message, shortened in the middle when very long."""
+    s = str(s)
+    return s if len(s) <= limit else f"{s[:limit // 2]}...({len(s)} characters)...{s[-limit // 2:]}"
+
+
 class ArmtrackError(Exception):
     """Base class of every armtrack error that the CLI reports to a user."""
 
@@ -27,9 +33,9 @@ class InputError(ArmtrackError):
         self.detail = message
         where = ""
         if file:
-            where += f"{file}: "
+            where += f"{_short(file)}: "
         if path:
-            where += f"{path}: "
+            where += f"{_short(path)}: "
         super().__init__(where + message)
 
 

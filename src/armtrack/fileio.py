@@ -14,7 +14,7 @@ from pathlib import Path
 
 from armtrack.errors import InputError
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "read_toml", "safe_join", "describe"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "read_toml", "safe_join", "describe", "path_kind"]
 
 
 def describe(v) -> str:
@@ -71,9 +71,10 @@ def atomic_write_text(path, text: str) -> Path:
 def read_toml(path) -> dict:
     """Parse a TOML file, turning every failure into one clear :class:`InputError`."""
     p = Path(path)
-    if not p.exists():
+    kind = path_kind(path)
+    if kind is None:
         raise InputError("file not found", file=str(path))
-    if p.is_dir():
+    if kind == "dir":
         raise InputError("expected a TOML file, got a directory", file=str(path))
     try:
         raw = p.read_bytes()
@@ -87,12 +88,33 @@ def read_toml(path) -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"invalid TOML: {e}", file=str(path)) from None
+    except RecursionError:
+        # tomllib parses nested arrays / inline tables recursively.
+        raise InputError("invalid TOML: arrays or tables nested too deeply", file=str(path)) from None
 
 
-def safe_join(root, rel) -> Path:
-    """``root / rel``, refusing any result that escapes ``root`` (``..``, absolute paths, links)."""
-    root_r = Path(root).resolve()
-    out = (root_r / rel).resolve()
-    if out != root_r and root_r not in out.parents:
-        raise InputError(f"path {str(rel)!r} leaves the output directory {str(root)!r}", path="out")
-    return out
+def path_kind(path) -> str | None:
+    """``"file"``, ``"dir"``, ``"other"`` or ``None`` (nothing there) for a user-given path.
+
+    A path the operating system refuses to look at (a name too long, no
+    permission, a NUL byte) is an :class:`InputError` naming it, never an
+    ``OSError`` traceback.
+    """
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        return None
+    except NotADirectoryError:
+        return None
+    except ValueError as e:  # embedded NUL byte
+        raise InputError(f"invalid path: {e}", file=str(path)) from None
+    except OSError as e:
+        raise InputError(f"cannot access this path: {e.strerror}", file=str(path)) from None
+    import stat as _stat
+    if _stat.S_ISDIR(st.st_mode):
+        return "dir"
+    if _stat.S_ISREG(st.st_mode):
+        return "file"
+    return "other"
+

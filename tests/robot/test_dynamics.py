@@ -277,6 +277,52 @@ def test_closed_form_dispatch_and_payload():
     np.testing.assert_allclose(S, -np.swapaxes(S, -1, -2), atol=1e-7)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_liu_form_equals_a_physical_two_link_rnea_at_random_q(seed):
+    """Independent reference: a physical planar 2-link arm (random masses, COMs
+    along the links, inertias) simulated by RNEA, and the Liu form with its
+    lumped parameters p1 = m1 lc1^2 + I1 + m2 l1^2, p2 = m2 lc2^2 + I2,
+    p3 = m2 l1 lc2, p4 = m1 lc1 + m2 l1, p5 = m2 lc2 -- at random q, qd, qdd,
+    with and without a tip payload (p += m L)."""
+    rng = np.random.default_rng(100 + seed)
+    l1, l2 = rng.uniform(0.4, 1.5, 2)
+    m1, m2 = rng.uniform(0.5, 5.0, 2)
+    lc1, lc2 = rng.uniform(0.1, 0.9) * l1, rng.uniform(0.1, 0.9) * l2
+    I1, I2 = rng.uniform(0.01, 0.3, 2)
+    g = 9.8
+    links = (Link(a=l1, mass=m1, com=(lc1 - l1, 0.0, 0.0), inertia=np.diag([I1, I1, I1])),
+             Link(a=l2, mass=m2, com=(lc2 - l2, 0.0, 0.0), inertia=np.diag([I2, I2, I2])))
+    phys = Robot("phys2", links, gravity=[0.0, -g, 0.0])
+    P = [m1 * lc1 ** 2 + I1 + m2 * l1 ** 2, m2 * lc2 ** 2 + I2, m2 * l1 * lc2, m1 * lc1 + m2 * l1, m2 * lc2]
+    cf = ClosedFormDynamics("liu2link", validate_params("liu2link", {"P": P, "l1": l1, "l2": l2, "g": g}, 2))
+    liu = Robot("liu", (Link(a=l1), Link(a=l2)), gravity=[0.0, -g, 0.0], closed_form=cf)
+    q = rng.uniform(-np.pi, np.pi, (16, 2))
+    qd, qdd = rng.normal(scale=2.0, size=(2, 16, 2))
+    np.testing.assert_allclose(D.rnea(liu, q, qd, qdd), D.rnea(phys, q, qd, qdd), rtol=1e-11, atol=1e-11)
+    np.testing.assert_allclose(D.mass_matrix(liu, q), D.mass_matrix(phys, q), rtol=1e-11, atol=1e-12)
+    pl = rng.uniform(0.0, 2.0, 16)
+    np.testing.assert_allclose(D.rnea(liu, q, qd, qdd, D.inertials_of(liu).with_payload(pl)),
+                               D.rnea(phys, q, qd, qdd, D.inertials_of(phys).with_payload(pl)),
+                               rtol=1e-11, atol=1e-11)
+
+
+def test_liu_rejects_parameters_whose_mass_matrix_is_indefinite_somewhere():
+    # p1 p2 = 0.4 < p3^2 = 0.49: D(q = 0) has a negative eigenvalue (-0.016).
+    P = [4.0, 0.1, 0.7, 1.0, 1.0]
+    c = 1.0
+    D0 = np.array([[P[0] + P[1] + 2 * P[2] * c, P[1] + P[2] * c], [P[1] + P[2] * c, P[1]]])
+    assert np.linalg.eigvalsh(D0)[0] < 0
+    with pytest.raises(ModelError, match="positive definite"):
+        validate_params("liu2link", {"P": P}, 2)
+    # On the boundary's good side it is accepted, and D(q) is PD at every q.
+    P_ok = [4.0, 0.1, 0.63, 1.0, 1.0]
+    validate_params("liu2link", {"P": P_ok}, 2)
+    for q2 in np.linspace(-np.pi, np.pi, 73):
+        c = np.cos(q2)
+        Dq = np.array([[P_ok[0] + P_ok[1] + 2 * P_ok[2] * c, P_ok[1] + P_ok[2] * c], [P_ok[1] + P_ok[2] * c, P_ok[1]]])
+        assert np.linalg.eigvalsh(Dq)[0] > 0
+
+
 # --- task space (seed 002 eqs. 6-8) ---------------------------------------------
 @pytest.mark.parametrize("which", ["physical", "liu"])
 def test_task_space(which):

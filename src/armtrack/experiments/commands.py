@@ -138,11 +138,13 @@ def compare(runs):
     table = {}
     for r in runs:
         f = Path(r) / "metrics.json"
-        if not f.exists():
+        if not f.is_file() and (Path(r).parent / "metrics.json").is_file() and (Path(r) / "runlog.json").is_file():
+            f = Path(r).parent / "metrics.json"  # the run/ log folder inside a run folder
+        if not f.is_file():
             raise InputError("no metrics.json here (expected a folder written by `armtrack run`)", file=str(r))
         try:
-            table[Path(r).name or str(r)] = json.loads(f.read_text())
-        except json.JSONDecodeError as e:
+            table[f.parent.name or str(r)] = json.loads(f.read_text("utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise InputError(f"invalid JSON: {e}", file=str(f)) from None
     _print_metrics(table)
 

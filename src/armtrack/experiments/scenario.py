@@ -71,6 +71,7 @@ __all__ = ["load_scenario_dict", "validate_scenario", "build", "run_metrics", "r
 
 MAX_DURATION = 3600.0          # s of simulated time in one scenario
 MAX_STEPS = 5_000_000          # plant steps x episodes
+MAX_ABS = 1e9                  # largest magnitude of any number without a bound of its own (SI units)
 
 
 # --------------------------------------------------------------- validation
@@ -107,6 +108,8 @@ class _V:
             raise self.err(path, f"expected a value {'>' if lo_open else '>='} {lo:g}, got {v}")
         if hi is not None and x > hi:
             raise self.err(path, f"expected a value <= {hi:g}, got {v}")
+        if hi is None and abs(x) > MAX_ABS:
+            raise self.err(path, f"expected a magnitude <= {MAX_ABS:g} (SI units), got {v}")
         return int(v) if integer else x
 
     def choice(self, v, path, options):
@@ -175,7 +178,7 @@ def validate_scenario(d: dict, file: str | None = None) -> dict:
     out = {"name": V.string(d.get("name", Path(file).stem if file else "scenario"), "name")}
     if "description" in d:
         out["description"] = V.string(d["description"], "description")
-    out["seed"] = V.num(d.get("seed", 0), "seed", lo=0, integer=True)
+    out["seed"] = V.num(d.get("seed", 0), "seed", lo=0, hi=2**63 - 1, integer=True)
     out["duration"] = V.num(d["duration"], "duration", lo=0, lo_open=True, hi=MAX_DURATION)
     out["dt"] = V.num(d.get("dt", 1e-3), "dt", lo=0, lo_open=True, hi=0.1)
     out["episodes"] = V.num(d.get("episodes", 1), "episodes", lo=1, hi=100_000, integer=True)
@@ -276,14 +279,9 @@ def validate_scenario(d: dict, file: str | None = None) -> dict:
                                        f"{', '.join(registered_controllers())})")
     fam = get_controller(ctype)
     cparams = V.table(c.get("params", {}), "controller.params", {f.name for f in dataclasses.fields(fam.Params)})
-    defaults = {f.name: f.default for f in dataclasses.fields(fam.Params)}
+    fields = {f.name: f for f in dataclasses.fields(fam.Params)}
     for k, v in cparams.items():
-        gain_like = isinstance(defaults.get(k), (int, float)) and not isinstance(defaults.get(k), bool)
-        if isinstance(v, list) and gain_like:
-            # A per-joint (or per-task-row, = n for non-redundant arms) gain.
-            V.vec(v, f"controller.params.{k}", n, f" for {model}")
-        elif isinstance(v, (int, float)) and not isinstance(v, bool):
-            V.num(v, f"controller.params.{k}")
+        _check_param(V, fields[k], v, f"controller.params.{k}", n, model)
     try:
         fam.Params(**_params_for(fam, cparams))
     except (TypeError, ValueError, InputError) as e:
@@ -396,6 +394,47 @@ def _validate_tracking(V, d, robot, model) -> dict:
             est["options"][k] = V.num(v, f"estimator.options.{k}", lo=1, hi=1_000_000, integer=True)
     out["estimator"] = est
     return out
+
+
+def _check_param(V, f, v, path, n, model):
+    """Check the TOML type of one controller parameter against its Params field.
+
+    The kind is read from the field's default and annotation: a boolean
+    default takes true/false; a string default a string; a tuple default an
+    array of numbers; a field with no default an array (of arrays) of numbers;
+    a number -- or ``None`` for an optional number -- takes a number or, for
+    fields typed ``object`` (gains), one number per joint.
+    """
+    d = f.default
+    ann = str(f.type)
+    if isinstance(d, bool):
+        V.boolean(v, path)
+    elif isinstance(d, str):
+        V.string(v, path)
+    elif isinstance(d, tuple):
+        V.vec(v, path)
+    elif d is dataclasses.MISSING:
+        if not isinstance(v, list) or not v:
+            raise V.err(path, f"expected a non-empty array of numbers, got {_tname(v)}")
+        flat = v
+        if isinstance(v[0], list):
+            if not all(isinstance(r, list) and len(r) == len(v[0]) for r in v):
+                raise V.err(path, "expected an array of equal-length arrays of numbers")
+            flat = [x for r in v for x in r]
+        for i, x in enumerate(flat):
+            V.num(x, f"{path}[{i}]")
+    elif isinstance(v, list):
+        if ann != "object":
+            raise V.err(path, f"expected a number, got {_tname(v)}")
+        # A per-joint (or per-task-row, = n for non-redundant arms) gain.
+        V.vec(v, path, n, f" for {model}")
+    elif isinstance(v, bool) and d is not None and not isinstance(d, (int, float)):
+        V.boolean(v, path)
+    else:
+        want = "a number or an array of numbers" if ann == "object" else "a number"
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise V.err(path, f"expected {want}, got {_tname(v)}")
+        V.num(v, path)
 
 
 def _init_fields(cls) -> set:

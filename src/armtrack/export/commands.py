@@ -31,9 +31,15 @@ def load_verified(path):
 
     p = Path(path)
     jf = p / "verification.json" if p.is_dir() else p
+    if not jf.is_file() and p.is_dir() and (p.parent / "verification.json").is_file() \
+            and (p / "runlog.json").is_file():
+        jf = p.parent / "verification.json"  # the run/ log folder of a verified run folder
     if not jf.is_file():
+        hint = ""
+        if p.is_dir() and ((p / "runlog.json").is_file() or (p / "run" / "runlog.json").is_file()):
+            hint = f"; this is a run folder: verify it first with 'armtrack verify {path} -m MODEL'"
         raise InputError("expected a folder written by 'armtrack verify' (with verification.json) or the "
-                         "verification.json file itself", file=str(path))
+                         "verification.json file itself" + hint, file=str(path))
     try:
         doc = json.loads(jf.read_text("utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as e:

@@ -46,8 +46,12 @@ def _liu_validate(params: dict, n: int) -> dict:
     P = tuple(float(x) for x in P)
     if not all(np.isfinite(P)) or min(P) <= 0:
         raise ModelError("expected 5 positive finite numbers", path="P")
-    if P[0] * P[1] - P[2] ** 2 <= 0 and P[0] + P[1] - 2 * P[2] <= 0:
-        raise ModelError("D(q) is not positive definite for these P", path="P")
+    # det D(q) = p1 p2 - p3^2 cos^2 q2 and D22 = p2 > 0, so D(q) is positive
+    # definite for every q exactly when p1 p2 > p3^2 (a payload keeps it so:
+    # it adds m (p1 l2^2 + p2 l1^2 - 2 p3 l1 l2) >= 0 to the determinant).
+    if P[0] * P[1] - P[2] ** 2 <= 0:
+        raise ModelError(f"D(q) is not positive definite at every q for these P (need p1 p2 > p3^2, "
+                         f"got {P[0] * P[1]:.6g} <= {P[2] ** 2:.6g})", path="P")
     out = {"P": P}
     for k, dflt in (("l1", 1.0), ("l2", 1.0), ("g", 9.8)):
         v = params.get(k, dflt)

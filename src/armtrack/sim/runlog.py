@@ -126,12 +126,26 @@ class RunLog:
                                                      indent=1, allow_nan=True))
         return run_dir
 
+    @staticmethod
+    def locate(path) -> Path:
+        """The folder holding the log: ``path`` itself, or ``path/run`` (the folder
+        ``armtrack run --out PATH`` wrote).  A clear :class:`InputError` otherwise."""
+        p = Path(path)
+        for d in (p, p / "run"):
+            if (d / NPZ).is_file() and (d / JSON).is_file():
+                return d
+        if not p.exists():
+            raise InputError("no such folder (expected a run folder written by 'armtrack run')", file=str(p))
+        if not p.is_dir():
+            raise InputError("expected a run folder written by 'armtrack run', not a file", file=str(p))
+        missing = [f for f in (NPZ, JSON) if not (p / f).is_file()]
+        raise InputError(f"missing run log file ({', '.join(missing)}); expected a run folder written by "
+                         f"'armtrack run' (holding run/{NPZ}) or its run/ log folder", file=str(p))
+
     @classmethod
     def load(cls, run_dir) -> "RunLog":
-        run_dir = Path(run_dir)
-        for f in (NPZ, JSON):
-            if not (run_dir / f).is_file():
-                raise InputError("missing run log file", file=str(run_dir / f))
+        """Load a saved log from ``run_dir`` (or ``run_dir/run``, see :meth:`locate`)."""
+        run_dir = cls.locate(run_dir)
         try:
             doc = json.loads((run_dir / JSON).read_text("utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as e:

@@ -72,6 +72,11 @@ class JointTrajectory:
         return len(self.t)
 
 
+#: Largest magnitude of a time, position or angle in a trajectory file (s, m, rad, deg):
+#: finite but absurd values would overflow the checks' arithmetic.
+MAX_ABS = 1e6
+
+
 def _check_times(t, file):
     if len(t) < 2:
         raise InputError(f"expected at least 2 samples, got {len(t)}", file=file)
@@ -88,10 +93,13 @@ def read_csv_table(path) -> tuple[list[str], np.ndarray]:
     ``#`` lines and blank lines are skipped; every failure is an
     :class:`InputError` naming the file and the row.
     """
+    from armtrack.fileio import path_kind
+
     p = Path(path)
     file = str(path)
-    if not p.is_file():
-        raise InputError("trajectory file not found" if not p.exists() else "expected a file", file=file)
+    kind = path_kind(p)
+    if kind != "file":
+        raise InputError("trajectory file not found" if kind is None else "expected a file", file=file)
     try:
         text = p.read_text("utf-8")
     except UnicodeDecodeError:
@@ -122,6 +130,9 @@ def read_csv_table(path) -> tuple[list[str], np.ndarray]:
             if not np.isfinite(x):
                 raise InputError(f"expected a finite number in column {header[c]!r}, got {v.strip()!r}",
                                  file=file, path=f"line {ln}")
+            if abs(x) > MAX_ABS:
+                raise InputError(f"expected a magnitude <= {MAX_ABS:g} in column {header[c]!r} (s, m, rad or "
+                                 f"deg), got {v.strip()!r}", file=file, path=f"line {ln}")
             data[k, c] = x
     return header, data
 

@@ -11,7 +11,7 @@ text: str)`` for progress bars.
 
 from __future__ import annotations
 
-import importlib
+import importlib.util
 
 from armtrack.errors import InputError
 
