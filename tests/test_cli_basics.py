@@ -28,8 +28,6 @@ def test_models_lists_every_zoo_model():
 
 
 def test_fk_prints_the_tool_pose():
-    if "elbow3" not in zoo_names():
-        pytest.skip("no elbow3")
     r = run("fk", "elbow3", "0.3", "0.2", "0.1")
     assert r.returncode == 0
     T = fkine(load_zoo("elbow3"), np.array([0.3, 0.2, 0.1]))
@@ -38,16 +36,12 @@ def test_fk_prints_the_tool_pose():
 
 
 def test_ik_prints_every_closed_form_branch():
-    if "planar2" not in zoo_names():
-        pytest.skip("no planar2")
     r = run("ik", "planar2", "1.2", "0.5", "0")
     assert r.returncode == 0
     assert r.stdout.count("valid") >= 2 and "2 solution(s)" in r.stdout
 
 
 def test_ik_numerical_six_dof_finds_several_solutions():
-    if "ur5" not in zoo_names():
-        pytest.skip("no ur5")
     r = run("ik", "ur5", "0.4", "0.1", "0.5", "3.14159", "0", "0", "--starts", "60")
     assert r.returncode == 0
     n = int(r.stdout.split(":")[1].split()[0])

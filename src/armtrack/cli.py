@@ -66,6 +66,11 @@ class ArmtrackGroup(click.Group):
             ctx.exit(2)
         except (click.exceptions.Exit, click.ClickException, click.Abort):
             raise
+        except BrokenPipeError:
+            # The reader went away (`armtrack ... | head`): stop quietly, as a Unix tool does.
+            import os
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            ctx.exit(1)
         except OSError as e:
             if ctx.params.get("debug"):
                 raise

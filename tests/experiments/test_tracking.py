@@ -123,7 +123,14 @@ def test_determinism_and_batch_equals_single(robot, rig):
     np.testing.assert_array_equal(a.p_est, b.p_est)
     single = concat_tracks([run_vision(setup, spec, pf[:, i:i + 1], [g1], [g2])
                             for i, (g1, g2) in enumerate(zip(*_rngs(2, 0)))])
-    np.testing.assert_allclose(single.q_ref, a.q_ref, atol=1e-12)
+    # Batch against single episodes is another code path (other BLAS / SIMD
+    # sums), so last bits differ.  With the unique symmetric covariance root
+    # no discrete choice remains, but a 50-sample importance update still
+    # expands a difference about 2-3x per frame (measured: 1e-15 at frame 2,
+    # 5e-8 rad at frame 15).  1e-6 rad (about 1 um at the tool) is far below
+    # the estimator's own error (mm) and far above that growth.
+    np.testing.assert_allclose(single.q_ref, a.q_ref, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(single.p_est, a.p_est, rtol=0, atol=1e-6)
     c = run_vision(setup, spec, pf, *_rngs(2, 1))
     assert not np.allclose(np.nan_to_num(c.p_est), np.nan_to_num(a.p_est))
 

@@ -70,7 +70,9 @@ def test_batched_shapes_and_equal_loop():
     uv = project(cam, X)
     assert uv.shape == (4, 5, 2)
     loop = np.array([[project(cam, X[i, j]) for j in range(5)] for i in range(4)])
-    np.testing.assert_array_equal(uv, loop)
+    # Another code path (batched vs single point): last bits may differ by CPU.
+    # Pixel coordinates are ~1e3 px; 1e-9 px is far below any quantisation.
+    np.testing.assert_allclose(uv, loop, rtol=0, atol=1e-9)
     assert visibility(cam, X).shape == (4, 5)
     assert project_jacobian(cam, X).shape == (4, 5, 2, 3)
 

@@ -47,8 +47,8 @@ def _psd_sqrt(Q: np.ndarray) -> np.ndarray:
     try:
         return np.linalg.cholesky(Q)
     except np.linalg.LinAlgError:
-        lam, V = np.linalg.eigh(Q)
-        return V * np.sqrt(np.clip(lam, 0.0, None))
+        from armtrack._linalg import psd_sqrt   # unique symmetric root (no eigenvector-sign choice)
+        return psd_sqrt(Q)
 
 
 @dataclass(frozen=True, eq=False)

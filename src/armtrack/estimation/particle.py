@@ -36,6 +36,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.special import logsumexp
 
+from armtrack._linalg import psd_sqrt
+
 from ..errors import InputError
 from .base import (
     LOG_UNDERFLOW,
@@ -71,25 +73,6 @@ __all__ = [
 
 #: Process-noise streams of the bootstrap family (see the module docstring).
 NOISE_MODES = ("generator", "counter")
-
-
-def psd_sqrt(S: np.ndarray) -> np.ndarray:
-    """Batched square root ``A`` with ``A A^T = S`` of symmetric PSD matrices.
-
-    Eigen-decomposition based, so rank-deficient covariances (a collapsed
-    particle cloud) are fine.
-
-    Parameters
-    ----------
-    S : ndarray, shape (..., d, d)
-
-    Returns
-    -------
-    ndarray, shape (..., d, d)
-    """
-    S = 0.5 * (S + np.swapaxes(S, -1, -2))
-    lam, V = np.linalg.eigh(S)
-    return V * np.sqrt(np.clip(lam, 0.0, None))[..., None, :]
 
 
 def optimal_bandwidth(n: int, d: int) -> float:

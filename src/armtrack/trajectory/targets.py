@@ -334,8 +334,9 @@ def van_loan(A: np.ndarray, G: np.ndarray, qc: float, dt: float) -> tuple[np.nda
 
 
 def _sqrt_psd(Q):
-    w, V = np.linalg.eigh(Q)
-    return V * np.sqrt(np.clip(w, 0.0, None))
+    # The unique symmetric root: the same draws map to the same path on every CPU.
+    from armtrack._linalg import psd_sqrt
+    return psd_sqrt(Q)
 
 
 def _gauss_markov(A, qc, x0, t, rng, batch) -> Kinematics:

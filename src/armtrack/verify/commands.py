@@ -171,6 +171,25 @@ def summary_text(doc: dict) -> str:
     return "\n".join(L) + "\n"
 
 
+def _run_model(tp: Path) -> str:
+    """The robot a run folder names in its log (for ``verify RUN`` without ``-m``)."""
+    from armtrack.fileio import path_kind
+    from armtrack.sim.runlog import RunLog
+
+    if path_kind(tp) != "dir":
+        raise InputError("give the robot with -m MODEL (a zoo name or a model file); only a run folder "
+                         "names its own robot", path="model")
+    d = RunLog.locate(tp)
+    try:
+        name = json.loads((d / "runlog.json").read_text("utf-8"))["meta"]["robot"]
+    except (OSError, ValueError, KeyError, TypeError):
+        name = None
+    if not isinstance(name, str) or not name:
+        raise InputError("the run log does not name its robot; give -m MODEL", file=str(d / "runlog.json"),
+                         path="meta.robot")
+    return name
+
+
 def run_verify(trajectory, model, cell=None, out=None, *, episode=0, branch=None, paint=True):
     """Load inputs, verify, write the outputs.  Returns (Verification, doc, out_dir)."""
     from armtrack.fileio import atomic_write_text
@@ -179,9 +198,11 @@ def run_verify(trajectory, model, cell=None, out=None, *, episode=0, branch=None
     from armtrack.verify.checks import verify
     from armtrack.verify.trajectory_io import from_runlog, joint_csv_text, read_trajectory
 
+    tp = Path(trajectory)
+    if model is None:
+        model = _run_model(tp)
     robot = get_model(model)
     cellobj = load_cell(cell, n_joints=robot.n) if cell else None
-    tp = Path(trajectory)
     if tp.is_dir():
         traj = from_runlog(tp, episode)
         if traj.q.shape[1] != robot.n:
@@ -208,7 +229,9 @@ def run_verify(trajectory, model, cell=None, out=None, *, episode=0, branch=None
 
 @click.command("verify", context_settings=CONTEXT)
 @click.argument("trajectory", type=click.Path())
-@click.option("-m", "--model", required=True, help="Robot: a zoo name (e.g. ur5) or a model .toml/.urdf file.")
+@click.option("-m", "--model", default=None,
+              help="Robot: a zoo name (e.g. ur5) or a model .toml/.urdf file [default for a run folder: "
+                   "the robot its log names].")
 @click.option("-c", "--cell", type=click.Path(), default=None,
               help="Cell TOML: workpiece, obstacles, link radii, thresholds, paint settings.")
 @click.option("-o", "--out", type=click.Path(), default=None,
@@ -232,8 +255,9 @@ def verify_cmd(ctx, trajectory, model, cell, out, episode, branch, no_paint, qui
 
     \b
     Examples:
+      armtrack verify runs/c                      # a folder written by `armtrack run`
       armtrack verify runs/demo -m ur5 -c cell.toml
-      armtrack verify helix.csv -m elbow3 -c scenarios/seed003_cell.toml --branch 1
+      armtrack verify scenarios/seed003_helix.csv -m elbow3 -c scenarios/seed003_cell.toml --branch 1
     """
     v, doc, out_dir = run_verify(trajectory, model, cell, out, episode=episode, branch=branch,
                                  paint=not no_paint)
