@@ -120,3 +120,33 @@ def test_a_closed_pipe_ends_quietly():
     err = p.stderr.read().decode()
     p.wait(timeout=120)
     assert "Traceback" not in err and "error" not in err.lower(), err
+
+
+@pytest.mark.parametrize("blocked,args,extra", [
+    ("distributed", ("sweep", "scenarios/sweep_seed002_gains.toml", "--out", "o", "--scheduler",
+                     "tcp://127.0.0.1:9"), "cluster"),
+])
+def test_a_missing_extra_names_its_pip_command_and_exits_2(tmp_path, blocked, args, extra):
+    # sys.modules[name] = None makes every import of it fail, as on a plain install without the extra.
+    code = (f"import sys; sys.modules[{blocked!r}] = None; sys.modules['dask'] = None\n"
+            "from armtrack.cli import main; main(sys.argv[1:])")
+    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=ROOT, env=ENV,
+                       timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert f"pip install 'armtrack[{extra}]'" in r.stderr and "Traceback" not in r.stderr
+    assert not (ROOT / "o").exists()
+
+
+def test_peer_models_without_their_packages_say_what_to_install():
+    code = ("import sys; sys.modules['pinocchio'] = None; sys.modules['roboticstoolbox'] = None\n"
+            "from armtrack.errors import InputError\n"
+            "from armtrack.peers import to_pinocchio, to_rtb\n"
+            "from armtrack.robot.io import load_zoo\n"
+            "for f in (to_pinocchio, to_rtb):\n"
+            "    try:\n"
+            "        f(load_zoo('ur5'))\n"
+            "    except InputError as e:\n"
+            "        print(e)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("pip install 'armtrack[bench]'") == 2, r.stdout

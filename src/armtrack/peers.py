@@ -74,7 +74,8 @@ def to_pinocchio(robot: Robot, payload_free: bool = True):
     tool_frame : int
         Id of the operational frame at the tool.
     """
-    import pinocchio as pin
+    from armtrack._optional import require
+    pin = require("pinocchio", "the Pinocchio peer model")
 
     model = pin.Model()
     parent = 0
@@ -101,8 +102,9 @@ def to_pinocchio(robot: Robot, payload_free: bool = True):
 
 def to_rtb(robot: Robot):
     """A Robotics Toolbox ``DHRobot`` of ``robot`` (same kinematics and inertias)."""
-    import roboticstoolbox as rtb
-    from spatialmath import SE3
+    from armtrack._optional import require
+    rtb = require("roboticstoolbox", "the Robotics Toolbox peer model")
+    SE3 = require("spatialmath", "the Robotics Toolbox peer model").SE3
 
     links = []
     for ln in robot.links:

@@ -169,9 +169,17 @@ def load_sweep(path) -> SweepSpec:
         raise InputError("missing required field", file=f, path="scenario")
     if not isinstance(d["scenario"], str) or not d["scenario"].strip():
         raise InputError("expected the path of a scenario file", file=f, path="scenario")
-    sc_path = (path.parent / d["scenario"]).resolve()
-    if not sc_path.is_file():
-        raise InputError(f"scenario file {d['scenario']!r} not found (relative to the sweep file)",
+    from armtrack.errors import _short
+    from armtrack.fileio import path_kind
+    try:
+        kind = path_kind(path.parent / d["scenario"])
+        sc_path = (path.parent / d["scenario"]).resolve()
+    except InputError as e:
+        raise InputError(e.detail, file=f, path="scenario") from None
+    except (OSError, ValueError) as e:
+        raise InputError(f"invalid path: {e}", file=f, path="scenario") from None
+    if kind != "file":
+        raise InputError(f"scenario file {_short(repr(d['scenario']), 120)} not found (relative to the sweep file)",
                          file=f, path="scenario")
     from armtrack.experiments.scenario import load_scenario_dict
     base = load_scenario_dict(sc_path)
@@ -592,7 +600,8 @@ def _preload(modules=_PRELOAD) -> dict:
 
 
 def _profiler_enabled() -> bool:
-    import dask
+    from armtrack._optional import require
+    dask = require("dask", "sweeps on a Dask cluster")
     return bool(dask.config.get("distributed.worker.profile.enabled", True))
 
 
@@ -732,7 +741,8 @@ class Engine:
 
     # -- Dask
     def _connect(self, scheduler, cluster, timeout):
-        from distributed import Client
+        from armtrack._optional import require
+        Client = require("distributed", "sweeps on a Dask scheduler (--scheduler)").Client
 
         if isinstance(cluster, Client):
             self._client = cluster
