@@ -71,6 +71,7 @@ def test_clik_td_slows_first_order_loop(arm):
     assert rate == pytest.approx(5.0, rel=0.05)
 
 
+@pytest.mark.two_paths
 def test_fused_equals_simulate_and_batch_equals_single(arm):
     ref = TaskReference(helix)
     plant = KinematicPlant(arm)
@@ -88,7 +89,10 @@ def test_fused_equals_simulate_and_batch_equals_single(arm):
     for b in range(3):
         one = clik_kinematic_fused(arm, ref, plant, q0, kp[b], td[b], 0.4, dt=1e-3, control_rate=500,
                                    sample_times=log.t)
-        np.testing.assert_array_equal(one.tool_pos[:, 0], fr.tool_pos[:, b])
+        # Batched vs single episode of the fused kernel: two paths, so to rounding (as the
+        # fused kernel vs simulate above: 1e-12 m on |p| ~ 0.5 m), not bit for bit.
+        np.testing.assert_allclose(one.tool_pos[:, 0], fr.tool_pos[:, b], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(one.q[:, 0], fr.q[:, b], rtol=0, atol=1e-12)
 
 
 def test_fused_flags_divergence_per_episode(arm):

@@ -40,14 +40,29 @@ def test_conformance(name):
     rng = np.random.default_rng(1)
     st = est_cls.init(p, rng, m0, P0, batch=4)
     for k in range(12):
+        before = st
         est, st = est_cls.step(p, st, zs[k], rng)
         assert est.mean.shape == (4, 6) and est.cov.shape == (4, 6, 6)
         assert np.all(np.isfinite(est.mean)) and np.all(np.isfinite(est.cov))
         np.testing.assert_allclose(est.cov, np.swapaxes(est.cov, 1, 2), atol=1e-18)
     assert st.k == 12
-    # Same estimate from the pure estimate() accessor after an update... for Kalman-family.
+    # The pure estimate() accessor after an update gives the estimate step() returned:
+    # the same posterior's moments (tight tolerance: another call, possibly another
+    # summation; mean ~0.5 m, cov ~1e-3).  A particle filter reports the weighted
+    # particles *before* resampling (BootstrapPF's contract), so an episode that
+    # resampled in the last step only agrees to the resampling's Monte Carlo error.
     e2 = est_cls.estimate(p, st)
-    assert e2.mean.shape == (4, 6)
+    assert e2.mean.shape == (4, 6) and e2.cov.shape == (4, 6, 6)
+    resampled = (st.n_resampled > before.n_resampled) if hasattr(st, "n_resampled") else np.zeros(4, bool)
+    same = ~resampled
+    np.testing.assert_allclose(e2.mean[same], est.mean[same], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(e2.cov[same], est.cov[same], rtol=1e-12, atol=1e-18)
+    if resampled.any():
+        # Resampling N particles moves their mean by ~ sqrt(var / N) (and the regularized
+        # PF's jitter, h < 1, by as much again): 5 such standard errors.
+        N = st.particles.shape[1]
+        se = np.sqrt(2 * np.diagonal(est.cov[resampled], axis1=1, axis2=2) / N)
+        assert np.all(np.abs(e2.mean[resampled] - est.mean[resampled]) <= 5 * se)
     # Tracker shell: reset(seed) reproduces bit for bit.
     tr = Tracker(name, p, m0, P0, seed=7)
     first = [tr.step(zs[k, :1]).mean for k in range(5)]

@@ -148,7 +148,12 @@ def test_rank_deficient_Q_draws_rank_normals():
             BootstrapPF.step(replace(p, backend=backend), st, np.full(3, np.nan), np.random.default_rng(1))[1]
         x = st2.particles[0]
         C = np.cov(x.T)
-        np.testing.assert_allclose(C, motion.Q, atol=0.03 * np.abs(motion.Q).max())
+        # Each entry to 5 standard errors of a sample covariance, sqrt((Q_ij^2 + Q_ii Q_jj) / N):
+        # the position variance q dt^4 / 4 = 1.5e-7 is 1/3600 of the largest entry, so
+        # one tolerance for all (as before: 0.03 max|Q|) would let it be anything.
+        d = np.sqrt(np.diag(motion.Q))
+        se = np.sqrt((motion.Q ** 2 + np.outer(d, d) ** 2) / len(x))
+        assert np.all(np.abs(C - motion.Q) <= 5 * se), np.abs(C - motion.Q) / se
         if backend == "numpy":
             ref = x
         else:

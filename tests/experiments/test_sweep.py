@@ -40,7 +40,30 @@ def _files(tmp_path, grid=None, seeds=2, extra=None, base=None):
 
 
 def _table(rows):
+    """The registry rows exactly, metrics included: for the same runs through the same
+    code (a repeat, or rows read back from the registry)."""
     return sorted((r["id"], r["seed"], r["status"], json.dumps(r["metrics"], sort_keys=True)) for r in rows)
+
+
+def _assert_same_table(a, b):
+    """The same runs computed in chunks of other sizes (1 vs 2 workers, a resumed sweep,
+    Dask): a chunk is one batched simulation, and other batch sizes are other array
+    shapes, so the metrics agree to rounding, not bit for bit.  rel 1e-9 as for batched
+    vs single runs: the closed loops are stable, rounding is not amplified."""
+    assert sorted((r["id"], r["seed"], r["status"], r["error"]) for r in a) == \
+        sorted((r["id"], r["seed"], r["status"], r["error"]) for r in b)
+    mb = {r["id"]: r["metrics"] for r in b}
+    for r in a:
+        m, n = r["metrics"], mb[r["id"]]
+        assert (m is None) == (n is None)
+        if m is None:
+            continue
+        assert m.keys() == n.keys()
+        for k, v in m.items():
+            if isinstance(v, float):
+                assert n[k] == pytest.approx(v, rel=1e-9, abs=1e-12), (r["id"], k)
+            else:
+                assert n[k] == v, (r["id"], k)
 
 
 def test_expand_grid_times_seeds_with_stable_ids(tmp_path):
@@ -66,11 +89,12 @@ def test_bad_sweep_files(tmp_path):
         load_sweep(f)
 
 
+@pytest.mark.two_paths
 def test_local_one_and_two_workers_agree(tmp_path):
     spec = load_sweep(_files(tmp_path))
-    a = run_sweep(spec, tmp_path / "w1", workers=1)
-    b = run_sweep(spec, tmp_path / "w2", workers=2)
-    assert _table(a) == _table(b)
+    a = run_sweep(spec, tmp_path / "w1", workers=1)              # one chunk of 6
+    b = run_sweep(spec, tmp_path / "w2", workers=2)              # two chunks of 3
+    _assert_same_table(a, b)
     assert all(r["status"] == "done" for r in a)
     assert (tmp_path / "w1" / "results.csv").read_text().count("\n") == 1 + 6
     # Higher Kp tracks better (a sanity check of the wiring, not a snapshot).
@@ -80,6 +104,7 @@ def test_local_one_and_two_workers_agree(tmp_path):
     assert min(by[200.0]) < min(by[50.0])
 
 
+@pytest.mark.two_paths
 def test_batched_sweep_equals_single_runs(tmp_path):
     spec = load_sweep(_files(tmp_path, seeds=3))
     single = run_sweep(spec, tmp_path / "single", batch=1)
@@ -194,17 +219,47 @@ def test_closed_form_model_payload_sweep_is_batched(tmp_path, calls):
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_progress_moves_inside_a_chunk_and_never_backwards(tmp_path, workers):
-    # Chunks of a second or more: several polls each.
-    f = _files(tmp_path, seeds=2, base=dict(SCEN, duration=4.0))
+    # Only the recorded callback values are checked, never how long anything took.
+    f = _files(tmp_path, seeds=2, base=dict(SCEN, duration=0.5))
     seen = []
     rows = run_sweep(load_sweep(f), tmp_path / "o", workers=workers, batch=3,
                      progress=lambda d, t, txt="": seen.append((d, t, txt)))
     assert all(r["status"] == "done" for r in rows) and len(rows) == 6
     done = [d for d, _, _ in seen]
     assert done == sorted(done) and done[0] == 0 and done[-1] == 6 and {t for _, t, _ in seen} == {6}
-    inside = [d for d in done if 0 < d < 3]         # the first chunk, before it finished
-    assert inside and any(d != int(d) for d in inside)
     assert seen[-1][2] == "6/6 runs"
+    assert [txt for _, _, txt in seen if txt != seen[0][2]][0] == "1/6 runs"      # counted one by one
+    if workers == 1:
+        # In this process the chunk's simulation reports about every 1 % of its 500 steps,
+        # so the first chunk (3 runs) moves in steps of ~0.03 before it finishes.  With
+        # worker processes the parent samples the workers' posts at poll times, which
+        # depend on timing: those posts are checked below, in the worker, instead.
+        inside = sorted({d for d in done if 0 < d < 3})
+        assert len(inside) >= 90 and inside[-1] > 2.9, inside[-5:]
+
+
+def test_worker_posts_in_chunk_progress_to_its_slot(tmp_path, monkeypatch):
+    """A local worker process posts how many runs of its chunk are done (what the parent's
+    progress bar adds up) in its own slot, and clears the slot before returning."""
+    import armtrack.experiments.sweep as sweep_mod
+
+    spec = load_sweep(_files(tmp_path, seeds=2, base=dict(SCEN, duration=0.5)))
+    group = expand(spec)[:3]
+    posted = []
+
+    class Slots:
+        def __setitem__(self, i, x):
+            posted.append((i, x))
+
+    monkeypatch.setattr(sweep_mod, "_SLOT", (Slots(), 1))
+    out = sweep_mod._exec_in_worker(spec, group)
+    assert [r[0] for r in out] == [r.id for r in group] and all(r[1] == "done" for r in out)
+    assert {i for i, _ in posted} == {1}
+    values = [x for _, x in posted]
+    assert values[-1] == 0.0                        # cleared: the parent never counts a chunk twice
+    inside = values[:-1]
+    assert inside == sorted(inside) and inside[-1] == pytest.approx(3.0)
+    assert len({x for x in inside if 0 < x < 3}) >= 90
 
 
 def test_existing_registry_requires_resume(tmp_path):
@@ -224,7 +279,7 @@ def test_dask_localcluster_two_workers(tmp_path):
                                   dashboard_address=None) as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         rows = run_sweep(spec, tmp_path / "dask", scheduler=cluster.scheduler_address)
-    assert _table(rows) == _table(ref)
+    _assert_same_table(rows, ref)
 
 
 def test_engine_started_before_the_sweep_is_read_runs_it_and_stays_open(tmp_path):
@@ -237,7 +292,8 @@ def test_engine_started_before_the_sweep_is_read_runs_it_and_stays_open(tmp_path
         a = run_sweep(load_sweep(f), tmp_path / "a", engine=eng)
         b = run_sweep(load_sweep(f), tmp_path / "b", engine=eng)       # the same workers again
         pids = {eng._ex.submit(os.getpid).result() for _ in range(4)}
-    assert _table(a) == _table(ref) == _table(b)
+    _assert_same_table(a, ref)                   # two chunks of 3 vs one of 6
+    assert _table(a) == _table(b)                # the same chunks on the same workers: a repeat
     assert len(pids) <= 2 and os.getpid() not in pids
     assert eng._ex is None                                               # closed by the with block
     with start_engine(workers=1) as eng:
@@ -261,7 +317,7 @@ def test_dask_engine_preloads_every_worker_and_counts_its_threads(tmp_path):
         assert all(loaded.values())
         rows = run_sweep(load_sweep(f), tmp_path / "dask", engine=eng)
         client = eng._client
-    assert _table(rows) == _table(ref)
+    _assert_same_table(rows, ref)
     assert client.status == "closed"                                     # the engine's own client
 
 
@@ -323,7 +379,50 @@ def test_cli_sweep_with_two_workers_bad_file_exits_2_and_writes_nothing(tmp_path
     reg = Registry(out / "registry.sqlite")
     rows = reg.rows()
     reg.close()
-    assert _table(rows) == _table(ref) and (out / "report.html").exists()
+    _assert_same_table(rows, ref)
+    assert (out / "report.html").exists()
+
+
+#: Runs ``armtrack sweep`` (argv[3:]) in this process, but halfway through chunk
+#: number argv[2] it writes argv[1] and waits to be killed: the kill lands at a known
+#: point (inside a chunk, after the chunks before it were stored), whatever the speed
+#: of the machine.
+_HOLD_MID_SWEEP = """
+import sys, time
+from pathlib import Path
+
+import armtrack.experiments.sweep as S
+
+marker, hold_at = Path(sys.argv[1]), int(sys.argv[2])
+real, n = S._exec_group, [0]
+
+
+def gated(spec, group, progress=None):
+    n[0] += 1
+    if n[0] < hold_at:
+        return real(spec, group, progress)
+
+    def hold(runs):                 # runs of this chunk done, a float
+        if runs >= 0.5 * len(group):
+            marker.write_text(str(n[0]))
+            time.sleep(3600)
+
+    return real(spec, group, hold)
+
+
+S._exec_group = gated
+from armtrack.cli import main
+
+main(sys.argv[3:])
+"""
+
+
+def _finished_times(db):
+    con = sqlite3.connect(str(db), timeout=30)
+    try:
+        return dict(con.execute("SELECT id, finished FROM runs"))
+    finally:
+        con.close()
 
 
 def test_kill_9_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
@@ -332,34 +431,35 @@ def test_kill_9_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
     spec = load_sweep(f)
     ref = run_sweep(spec, tmp_path / "ref", workers=1)
     out = tmp_path / "killed"
+    marker = tmp_path / "holding"
+    (tmp_path / "hold.py").write_text(_HOLD_MID_SWEEP)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    # Small batches so results land in the registry one chunk at a time.
-    p = subprocess.Popen([sys.executable, "-m", "armtrack.cli", "sweep", str(f), "--out", str(out), "-q",
-                          "--batch", "2"],
+    # Chunks of 2 runs; the fourth chunk holds halfway, so 3 chunks = 6 runs are stored.
+    p = subprocess.Popen([sys.executable, str(tmp_path / "hold.py"), str(marker), "4",
+                          "sweep", str(f), "--out", str(out), "-q", "--batch", "2"],
                          cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    db = out / "registry.sqlite"
-    deadline = time.time() + 240
-    n_done = 0
-    while time.time() < deadline:
-        if db.exists():
-            try:
-                con = sqlite3.connect(str(db), timeout=1)
-                n_done = con.execute("SELECT COUNT(*) FROM runs").fetchone()[0]
-                con.close()
-            except sqlite3.Error:
-                n_done = 0
-            if n_done >= 6:
-                break
-        if p.poll() is not None:
-            break
-        time.sleep(0.05)
-    assert p.poll() is None, f"sweep ended before it could be killed: {p.stderr.read().decode()[-500:]}"
-    os.kill(p.pid, signal.SIGKILL)
-    p.wait(timeout=30)
+    try:
+        deadline = time.monotonic() + 300           # generous: only a hang or a crash reaches it
+        while not marker.exists() and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert marker.exists(), f"the sweep never reached the 4th chunk: {p.poll()=}, " \
+                                f"{p.stderr.read().decode()[-500:] if p.poll() is not None else ''}"
+        db = out / "registry.sqlite"
+        held = Registry(db)
+        assert len(held.rows()) == 6                # what the process had stored when it was killed
+        held.close()
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=30)
+    assert p.returncode == -signal.SIGKILL
     reg = Registry(db)
     partial = reg.rows()
     reg.close()
-    assert 5 <= len(partial) < 32
+    assert len(partial) == 6 and all(x["status"] == "done" for x in partial)
+    stamps = _finished_times(db)
     r = subprocess.run([sys.executable, "-m", "armtrack.cli", "sweep", str(f), "--out", str(out), "--resume", "-q",
                         "--batch", "2"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
@@ -368,7 +468,10 @@ def test_kill_9_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
     final = reg.rows()
     reg.close()
     assert len(final) == 32 and len({x["id"] for x in final}) == 32
-    assert _table(final) == _table(ref)
-    # Rows finished before the kill were kept as they were, not recomputed into duplicates.
+    _assert_same_table(final, ref)                  # chunks of 2 vs the reference's one chunk of 32
+    # Rows finished before the kill were kept as they were, not run again: same metrics
+    # (read back from the registry: exact) and the same finish time stamps.
     before = {x["id"]: x["metrics"] for x in partial}
     assert all(next(y for y in final if y["id"] == i)["metrics"] == m for i, m in before.items())
+    after = _finished_times(db)
+    assert {i: after[i] for i in stamps} == stamps

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 import re
 import socket
 import urllib.request
@@ -290,8 +291,11 @@ def test_verification_object_from_verify():
     np.testing.assert_array_equal(s.status, v.status)
     bad = (v.status & RP.VIOLATION_MASK) != 0
     assert np.array_equal(np.all(s.robot_color == RP.COLORS["violation"], axis=1), bad)
-    if v.paint is not None:
-        assert s.paint is not None and s.meshes[-1].role == "paint"
+    # The cell has a [paint] table and verify() evaluates it by default: the film is drawn.
+    assert v.paint is not None
+    assert s.paint is not None and s.meshes[-1].role == "paint"
+    assert s.paint["max"] == pytest.approx(np.nanmax(v.paint.thickness) * 1e6, rel=1e-12)
+    assert s.paint["min"] == pytest.approx(np.nanmin(v.paint.thickness) * 1e6, rel=1e-12, abs=1e-12)
 
 
 def test_verification_json_written_by_armtrack_verify(tmp_path):
@@ -309,8 +313,18 @@ def test_verification_json_written_by_armtrack_verify(tmp_path):
     np.testing.assert_array_equal(s.status, v.status)
     bad = (v.status & RP.VIOLATION_MASK) != 0
     assert np.array_equal(np.all(s.robot_color == RP.COLORS["violation"], axis=1), bad)
-    if "thickness" not in doc.get("paint", {}) and "thickness_um" not in doc.get("paint", {}):
-        assert s.paint is None and any("no per-cell thickness" in n for n in s.notes)
+    # armtrack verify writes the per-cell film (micrometres): the workpiece is coloured by it.
+    um = np.asarray(doc["paint"]["thickness_um"], float)
+    assert s.paint is not None and s.meshes[-1].role == "paint"
+    assert s.paint["max"] == pytest.approx(np.nanmax(um), rel=1e-12)
+    # Without the per-cell list (only the summary metrics) the replay says why it is not coloured.
+    doc2 = json.loads(f.read_text())
+    doc2["paint"] = {k: x for k, x in doc2["paint"].items() if k not in ("thickness", "thickness_um")}
+    (tmp_path / "no_thickness.json").write_text(json.dumps(doc2))
+    s2 = RP.build_scene(log, robot, cell=load_cell(tmp_path / "cell.toml", n_joints=3),
+                        verification=tmp_path / "no_thickness.json")
+    assert s2.paint is None and any("no per-cell thickness" in n for n in s2.notes)
+    assert all(m.role != "paint" for m in s2.meshes)
 
 
 # ---------------------------------------------------------------- offline HTML
@@ -452,6 +466,8 @@ def _listeners(port):
 
 def test_live_viewer_binds_to_loopback_only():
     pytest.importorskip("viser")
+    if not os.path.isfile("/proc/net/tcp"):
+        pytest.skip("needs Linux's /proc/net/tcp to list the listening sockets")
     log, robot = make_run(), get_model("elbow3")
     s = RP.build_scene(log, robot, verification=status_dict(log))
     port = _free_port()
@@ -461,9 +477,9 @@ def test_live_viewer_binds_to_loopback_only():
         assert server.get_host() == "127.0.0.1"
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as r:
             assert r.status == 200
+        # The only listener on the port is 127.0.0.1 (hex, little-endian in /proc/net/tcp).
         ls = _listeners(port)
-        if ls:  # /proc is readable: the only listener on the port is 127.0.0.1
-            assert set(ls) == {"0100007F"}, ls
+        assert ls and set(ls) == {"0100007F"}, ls
     finally:
         stop()
     assert _listeners(port) == []

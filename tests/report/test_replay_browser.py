@@ -74,25 +74,41 @@ def test_offline_replay_plays_scrubs_and_shows_the_robot(browser, page_html):
             else None)
     page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
     page.on("request", lambda r: requests.append(r.url))
+    # The page's clock (requestAnimationFrame, performance.now, timers) is Playwright's fake
+    # clock, which moves only when told: playback is checked against the page's own time
+    # source, not against how fast this machine happens to run.
+    page.clock.install(time=0)
     page.goto(path.as_uri())
+    page.clock.pause_at(int(page.evaluate("Date.now()")) + 1000)   # from here time stands still ...
+    page.clock.run_for(100)                                  # ... but for what we run: the first frames
     page.wait_for_function("() => window.armtrackReplay !== undefined && document.body.dataset.sample === '0'")
     assert page.evaluate("armtrackReplay.K") == scene.K
 
-    # Play (at a quarter speed, so the 1 s run lasts 4 s): the sample advances by itself; Pause stops it.
+    # Play at a quarter speed: 10 ms samples, so 600 ms of page time advance 15 samples (the
+    # fake animation frames come every 16 ms: +-1 sample of quantization).  Pause stops it.
     page.select_option("#speed", "0.25")
     page.click("#play")
     assert page.inner_text("#play") == "Pause"
-    page.wait_for_function("() => armtrackReplay.sample() >= 5", timeout=10_000)
-    t0 = page.evaluate("performance.now()")
-    s0 = page.evaluate("armtrackReplay.sample()")
-    page.wait_for_timeout(600)
-    rate = (page.evaluate("armtrackReplay.sample()") - s0) * 0.01 / ((page.evaluate("performance.now()") - t0) / 1000)
-    assert 0.1 < rate < 0.5, rate                            # simulated seconds per wall second, about 0.25
+    page.clock.run_for(200)
+    assert page.evaluate("armtrackReplay.playing()")
+    t0, s0 = page.evaluate("[performance.now(), armtrackReplay.sample()]")
+    assert 3 <= s0 <= 6, s0                                  # 0.25 x 200 ms = 5 samples, less the first frame
+    page.clock.run_for(600)
+    t1, s1 = page.evaluate("[performance.now(), armtrackReplay.sample()]")
+    assert t1 - t0 == pytest.approx(600.0)
+    assert abs((s1 - s0) - 0.25 * (t1 - t0) / 10.0) <= 1, (s0, s1)
+    assert int(page.evaluate("document.body.dataset.sample")) == s1      # and it was drawn
     page.click("#play")
     assert page.inner_text("#play") == "Play" and not page.evaluate("armtrackReplay.playing()")
     i = page.evaluate("armtrackReplay.sample()")
-    page.wait_for_timeout(300)
+    page.clock.run_for(300)
     assert page.evaluate("armtrackReplay.sample()") == i
+    # Played to the end, it stops on the last sample by itself: 1 s of run is 4 s of page time.
+    page.click("#play")
+    page.clock.run_for(4000)
+    assert page.evaluate("[armtrackReplay.sample(), armtrackReplay.playing()]") == [scene.K - 1, False]
+    assert page.inner_text("#play") == "Play"
+    page.clock.resume()                                      # the rest is driven by input events
 
     # Scrub with the slider to a fine sample: the robot is drawn in its normal colour.
     page.fill("#scrub", "90")

@@ -178,10 +178,104 @@ def test_shapes_and_batch_equals_loop(seed, shape, conv):
     assert T.shape == shape + (4, 4)
     assert J.shape == Jd.shape == shape + (6, robot.n)
     assert F.shape == shape + (robot.n + 1, 4, 4)
+    # Batch vs one configuration at a time (and fkine / jacobian vs fkine_jacobian) are
+    # different array shapes through NumPy's SIMD loops, so they may round apart: a
+    # tolerance of a few hundred eps per link times the reach (|p| <~ 3 m here), far
+    # below any kinematic error (a wrong sign or axis is O(0.1)).
+    tol = 100 * robot.n * np.finfo(float).eps * max(1.0, float(np.abs(T[..., :3, 3]).max(initial=0.0)))
     for idx in np.ndindex(shape):
-        np.testing.assert_array_equal(K.fkine(robot, q[idx]), T[idx])
-        np.testing.assert_array_equal(K.jacobian(robot, q[idx]), J[idx])
-        np.testing.assert_array_equal(K.jacobian_dot(robot, q[idx], qd[idx]), Jd[idx])
+        np.testing.assert_allclose(K.fkine(robot, q[idx]), T[idx], rtol=0, atol=tol)
+        np.testing.assert_allclose(K.jacobian(robot, q[idx]), J[idx], rtol=0, atol=tol)
+        np.testing.assert_allclose(K.jacobian_dot(robot, q[idx], qd[idx]), Jd[idx], rtol=0,
+                                   atol=tol * max(1.0, float(np.abs(qd).max(initial=0.0))))
+
+
+# ---------------------------------------------------------------- Numba backend
+# fkine_jacobian(backend="auto") switches to the compiled kernel at NUMBA_MIN_BATCH
+# (256) configurations; both paths are checked on both sides of the switch against
+# the NumPy reference and against Pinocchio.
+SIZES = [1, 7, 255, 256, 1000]
+
+
+def _backend_tol(robot, T):
+    # Numba vs NumPy: the same formulas evaluated in a different order (scalar loop vs
+    # (3, N) array expressions), measured ~4e-16 apart for n = 7; allow ~100 eps per
+    # link times the reach, still 1e9 x below a real error.
+    return 100 * robot.n * np.finfo(float).eps * max(1.0, float(np.abs(T[..., :3, 3]).max()))
+
+
+@pytest.fixture
+def numba_calls(monkeypatch):
+    """Counts calls of the Numba FK/Jacobian kernel (fkine_jacobian imports it per call)."""
+    from armtrack.robot import _kin_numba
+    calls = []
+    real = _kin_numba.fk_jac_batch
+
+    def counting(*a):
+        calls.append(a[9].shape[0])          # q (N, n)
+        return real(*a)
+
+    monkeypatch.setattr(_kin_numba, "fk_jac_batch", counting)
+    return calls
+
+
+@pytest.mark.parametrize("conv,pp", CHAINS)
+@pytest.mark.parametrize("N", SIZES)
+def test_fk_jacobian_both_backends_match_numpy_and_pinocchio(conv, pp, N, numba_calls):
+    rng = np.random.default_rng(1000 + N)
+    robot = random_robot(rng, n=7, convention=conv, prismatic_prob=pp)
+    q = robot.random_q(rng, N)
+    T_pin, J_pin = _pin_fk_jac(robot, q)
+    T_np, J_np = K.fkine_jacobian(robot, q, backend="numpy")
+    assert numba_calls == []
+    T_nb, J_nb = K.fkine_jacobian(robot, q, backend="numba")
+    assert numba_calls == [N]
+    assert T_nb.shape == (N, 4, 4) and J_nb.shape == (N, 6, 7)
+    for T, J in ((T_np, J_np), (T_nb, J_nb)):
+        np.testing.assert_allclose(T, T_pin, atol=1e-10, rtol=0)      # independent reference
+        np.testing.assert_allclose(J, J_pin, atol=1e-10, rtol=0)
+    tol = _backend_tol(robot, T_np)
+    np.testing.assert_allclose(T_nb, T_np, atol=tol, rtol=0)
+    np.testing.assert_allclose(J_nb, J_np, atol=tol, rtol=0)
+    # "auto" takes the kernel from 256 configurations on, and is then that path exactly.
+    del numba_calls[:]
+    T_a, J_a = K.fkine_jacobian(robot, q)
+    assert numba_calls == ([N] if N >= K.NUMBA_MIN_BATCH else [])
+    T_ref, J_ref = (T_nb, J_nb) if N >= K.NUMBA_MIN_BATCH else (T_np, J_np)
+    np.testing.assert_array_equal(T_a, T_ref)                 # same code, same input: bit equal
+    np.testing.assert_array_equal(J_a, J_ref)
+
+
+@pytest.mark.parametrize("shape", [(2, 128), (4, 250), (3, 1, 5)])
+def test_numba_backend_keeps_the_batch_shape(shape, numba_calls):
+    rng = np.random.default_rng(17)
+    robot = random_robot(rng, n=5, convention="mdh", prismatic_prob=0.3)
+    q = robot.random_q(rng, shape)
+    T_nb, J_nb = K.fkine_jacobian(robot, q, backend="numba")
+    assert T_nb.shape == shape + (4, 4) and J_nb.shape == shape + (6, 5)
+    T_pin, J_pin = _pin_fk_jac(robot, q)
+    np.testing.assert_allclose(T_nb, T_pin, atol=1e-10, rtol=0)
+    np.testing.assert_allclose(J_nb, J_pin, atol=1e-10, rtol=0)
+    del numba_calls[:]
+    K.fkine_jacobian(robot, q)
+    assert numba_calls == ([int(np.prod(shape))] if np.prod(shape) >= 256 else [])
+
+
+def test_numba_threshold_is_a_module_setting(monkeypatch, numba_calls):
+    rng = np.random.default_rng(23)
+    robot = random_robot(rng, n=4)
+    q = robot.random_q(rng, 3)
+    monkeypatch.setattr(K, "NUMBA_MIN_BATCH", 1)          # force the kernel for tiny batches
+    T, J = K.fkine_jacobian(robot, q)
+    assert numba_calls == [3]
+    T_pin, J_pin = _pin_fk_jac(robot, q)
+    np.testing.assert_allclose(T, T_pin, atol=1e-10, rtol=0)
+    np.testing.assert_allclose(J, J_pin, atol=1e-10, rtol=0)
+    monkeypatch.setattr(K, "NUMBA_MIN_BATCH", 10 ** 9)    # and the reference for big ones
+    K.fkine_jacobian(robot, robot.random_q(rng, 1000))
+    assert numba_calls == [3]
+    with pytest.raises(InputError, match="backend"):
+        K.fkine_jacobian(robot, q, backend="cuda")
 
 
 def test_bad_shapes_raise_clear_errors():

@@ -24,6 +24,7 @@ def _binomial_ok(k, n, p, z=5.0):
 def test_noise_free_measurement_is_the_projection():
     X = _truth(50, 3)
     m = measure(RIG, X, np.random.default_rng(0), Imperfections(sigma_px=0.0))
+    # Bit for bit: measure() projects with the same function on the same array, then adds 0 * noise.
     np.testing.assert_array_equal(m.uv_left, project(RIG.left, X))
     np.testing.assert_array_equal(m.uv_right, project(RIG.right, X))
     assert m.valid.all() and not m.dropped.any() and not m.outlier.any() and not m.out_of_view.any()
@@ -126,14 +127,23 @@ def test_common_random_numbers_across_parameters():
     np.testing.assert_allclose(rb, 2 * ra, rtol=1e-9, atol=1e-9)
 
 
-def test_batch_equals_loop_with_per_episode_generators():
+@pytest.mark.two_paths
+@pytest.mark.parametrize("quantize", [False, True])
+def test_batch_equals_loop_with_per_episode_generators(quantize):
     X = _truth(40, 3)
-    prm = Imperfections(sigma_px=0.5, p_drop=0.2, p_outlier=0.1, quantize=True, latency_frames=2)
+    prm = Imperfections(sigma_px=0.5, p_drop=0.2, p_outlier=0.1, quantize=quantize, latency_frames=2)
     mb = measure(RIG, X, [np.random.default_rng(s) for s in (10, 11, 12)], prm)
     for b, s in enumerate((10, 11, 12)):
         m1 = measure(RIG, X[:, b], np.random.default_rng(s), prm)
-        np.testing.assert_array_equal(mb.uv_left[:, b], m1.uv_left[:, 0])
+        # Batched vs single episode: the projection runs over other array shapes, so pixels
+        # agree to rounding (|uv| < 2000 px: ~1e-12 px), not bit for bit; NaN (dropped,
+        # latency) where the other is NaN.  Quantized pixels are whole numbers that would only
+        # differ if a rounding error straddled a half pixel (odds ~1e-13 per value).
+        np.testing.assert_allclose(mb.uv_left[:, b], m1.uv_left[:, 0], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(mb.uv_right[:, b], m1.uv_right[:, 0], rtol=0, atol=1e-9)
+        # Which frames are dropped or outliers is drawn from the episode's own stream: exact.
         np.testing.assert_array_equal(mb.outlier[:, b], m1.outlier[:, 0])
+        np.testing.assert_array_equal(mb.valid[:, b], m1.valid[:, 0])
 
 
 def test_deterministic_under_seed():

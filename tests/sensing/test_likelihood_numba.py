@@ -1,5 +1,7 @@
 """The Numba stereo pixel likelihood equals StereoPixelLikelihood.log_likelihood."""
 
+import zlib
+
 import numpy as np
 import pytest
 
@@ -27,16 +29,26 @@ def _R(rng, B):
 
 
 def _close(a, b):
+    # Which particles are impossible (-inf) is a decision, not a rounding: exact.
     np.testing.assert_array_equal(np.isneginf(a), np.isneginf(b))
     f = np.isfinite(b)
     assert np.all(np.isfinite(a) == f)
+    # Numba vs NumPy: the same 4-D quadratic form r^T R^-1 r / 2 summed in another
+    # order.  R's condition number here is <~ 20 and |log p| <~ 5e4 for the far
+    # particles; measured <= 8e-14 relative, so 1e-12 leaves a 10x margin.
     np.testing.assert_allclose(a[f], b[f], rtol=1e-12, atol=1e-12)
+
+
+def _seed(*names) -> int:
+    """A seed from the parameters that is the same in every process (unlike hash(),
+    which PYTHONHASHSEED randomises per process)."""
+    return zlib.crc32("/".join(names).encode())
 
 
 @pytest.mark.parametrize("robust", ROBUST_MODELS)
 @pytest.mark.parametrize("Rkind", ["none", "shared", "batch"])
 def test_equals_reference(robust, Rkind):
-    rng = np.random.default_rng(hash((robust, Rkind)) % 2**32)
+    rng = np.random.default_rng(_seed(robust, Rkind))
     x, z = _cloud(rng)
     lik = StereoPixelLikelihood(RIG, 0.7, robust, nu=3.5, p_outlier=0.03)
     R = {"none": None, "shared": np.diag([0.5, 0.6, 0.7, 0.8]) + 0.1, "batch": _R(rng, 3)}[Rkind]
@@ -46,6 +58,8 @@ def test_equals_reference(robust, Rkind):
     _close(got, ref)
     if robust != "mixture":
         assert np.all(np.isneginf(got[:, :5]))
+    else:                                   # the uniform outlier floor keeps them possible
+        assert np.all(np.isfinite(got[:, :5]))
 
 
 def test_no_outlier_mixture_and_broadcast_z():

@@ -20,29 +20,50 @@ Q0P = np.array([0.1, 0.4, -0.6, 0.2, 0.5, -0.3])
 
 
 # ---------------------------------------------------------------- energy
+def _energy_drift(robot, dt, duration, q0, qd0, fast):
+    """Undamped, unforced arm (zero torque, no friction), RK4: (max |E - E0|, ptp KE, log)."""
+    plant = RigidBodyPlant(robot, friction=False)
+    log = simulate(robot, PD, PDParams(Kp=0.0, Kd=0.0, gravity_comp=False), constant_reference(q0), duration,
+                   q0=q0, qd0=qd0, plant=plant, dt=dt, log_every=max(1, int(round(0.01 / dt))), log_tool=False,
+                   fast=fast)
+    assert log.meta["fast"] == fast and np.all(log.tau == 0)
+    E = mechanical_energy(robot, log.q[:, 0], log.qd[:, 0])
+    ke = 0.5 * np.einsum("ti,tij,tj->t", log.qd[:, 0], D.mass_matrix(robot, log.q[:, 0]), log.qd[:, 0])
+    return np.max(np.abs(E - E[0])), np.ptp(ke), log
+
+
+def _check_rk4_energy(drift, exchanged, bound):
+    # RK4's global error is O(dt^4): halving dt divides the energy drift by 2^4 = 16
+    # (measured 16.0; 12..20 is order 3.6..4.3; roundoff, ~1e-13 J here, is far below).
+    # A bug in the integrator's stage weights drops the order and fails this first.
+    np.testing.assert_allclose(drift[2e-3] / drift[1e-3], 16.0, rtol=0.25)
+    # And the drift itself, relative to the energy moved between kinetic and potential
+    # (so an arbitrary zero of the potential does not hide it).
+    assert drift[1e-3] / exchanged < bound, drift[1e-3] / exchanged
+    assert exchanged > 1.0             # energy really was exchanged between KE and PE
+
+
 def test_energy_conservation_puma_rk4(puma):
-    """Zero torque, no friction: RK4 at 1 kHz keeps total energy to < 1e-6 relative over 10 s."""
-    plant = RigidBodyPlant(puma, friction=False)
+    """Zero torque, no friction, fused loop, 10 s: drift ~ dt^4, 4e-12 of the exchanged energy at 1 kHz."""
     qd0 = np.array([0.5, -0.4, 0.3, 0.8, -0.6, 0.7])
-    log = simulate(puma, PD, PDParams(Kp=0.0, Kd=0.0, gravity_comp=False), constant_reference(Q0P),
-                   10.0, q0=Q0P, qd0=qd0, plant=plant, log_every=10, log_tool=False, fast=True)
-    assert log.meta["fast"] and np.all(log.tau == 0)
-    E = mechanical_energy(puma, log.q[:, 0], log.qd[:, 0])
-    ke = 0.5 * np.einsum("ti,tij,tj->t", log.qd[:, 0], D.mass_matrix(puma, log.q[:, 0]), log.qd[:, 0])
-    drift = np.max(np.abs(E - E[0])) / np.max(np.abs(E - E.min()) + ke)
-    assert drift < 1e-6
-    assert np.ptp(ke) > 1.0             # energy really was exchanged between KE and PE
+    drift, ex = {}, {}
+    for dt in (2e-3, 1e-3):
+        drift[dt], ex[dt], _ = _energy_drift(puma, dt, 10.0, Q0P, qd0, fast=True)
+    _check_rk4_energy(drift, ex[1e-3], 1e-10)
 
 
 def test_energy_conservation_numpy_path_random_chain():
+    """The same on the NumPy path (random 4-link chain, 0.3 s): measured 7e-12 of the exchanged energy.
+
+    (This replaces a check ``drift / ptp(E) < 1e-6 or ...`` whose first clause could
+    never hold: drift = max |E - E0| is at least half of ptp(E), so the ratio is >= 0.5.)
+    """
     from armtrack.robot.random_chain import random_robot
     r = random_robot(np.random.default_rng(7), 4)
-    plant = RigidBodyPlant(r, friction=False)
-    log = simulate(r, PD, PDParams(Kp=0, Kd=0, gravity_comp=False), constant_reference(np.zeros(4)),
-                   0.3, q0=np.full(4, 0.3), qd0=np.full(4, 0.5), plant=plant, fast=False, log_tool=False)
-    E = mechanical_energy(r, log.q[:, 0], log.qd[:, 0])
-    assert np.max(np.abs(E - E[0])) / np.ptp(E + 1e-300 + np.abs(E[0])) < 1e-6 or \
-        np.max(np.abs(E - E[0])) < 1e-8 * np.max(np.abs(E))
+    drift, ex = {}, {}
+    for dt in (2e-3, 1e-3):
+        drift[dt], ex[dt], _ = _energy_drift(r, dt, 0.3, np.full(4, 0.3), np.full(4, 0.5), fast=False)
+    _check_rk4_energy(drift, ex[1e-3], 1e-10)
 
 
 # ---------------------------------------------------------------- fast == numpy
@@ -122,7 +143,9 @@ def test_batch_equals_loop_of_single_runs(liu):
         one = _liu_run(liu, seeds[b], 1, Kp[b], mass[b])
         for k in ("q", "qd", "qdd", "tau", "tool_pos", "error"):
             np.testing.assert_allclose(getattr(batch, k)[:, b], getattr(one, k)[:, 0], rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(batch.extra["tau_dist"][:, b], one.extra["tau_dist"][:, 0])
+        # The noise is the same per-episode stream scaled by std, but batch and single run
+        # are two paths (other array shapes): agreement to rounding, |tau_dist| ~ 1 N m.
+        np.testing.assert_allclose(batch.extra["tau_dist"][:, b], one.extra["tau_dist"][:, 0], rtol=0, atol=1e-13)
 
 
 def test_batch_equals_loop_fused(puma):
@@ -229,6 +252,7 @@ def test_payload_step_changes_dynamics_at_scheduled_time(liu):
     base = simulate(liu, PD, PDParams(Kp=50.0, Kd=10.0), ref, **kw)
     pay = simulate(liu, PD, PDParams(Kp=50.0, Kd=10.0), ref, disturbances=[PayloadStep(0.2, 0.5)], **kw)
     k = 200
+    # Bit for bit: before the step both runs take the same path with the same inertials.
     np.testing.assert_array_equal(pay.q[:k + 1], base.q[:k + 1])      # identical up to the step
     np.testing.assert_array_equal(pay.qdd[:k], base.qdd[:k])
     assert np.all(pay.extra["payload"][:k] == 0) and np.all(pay.extra["payload"][k:] == 0.5)

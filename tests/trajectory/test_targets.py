@@ -41,6 +41,7 @@ def test_derivatives_equal_central_differences(tg):
     np.testing.assert_allclose(k.a, (kp.v - km.v) / (2 * h), atol=1e-9)
 
 
+@pytest.mark.two_paths
 @pytest.mark.parametrize("tg", DETERMINISTIC, ids=lambda x: type(x).__name__)
 def test_batched_parameters_equal_a_loop(tg):
     k = tg.sample(T)
@@ -58,8 +59,11 @@ def test_batched_parameters_equal_a_loop(tg):
             batched = a.ndim == (2 if vector else 1)
             kw[f.name] = a[b] if batched else a
         kb = type(tg)(**kw).sample(T)
-        np.testing.assert_array_equal(k.p[:, b], kb.p)
-        np.testing.assert_array_equal(k.v[:, b], kb.v)
+        # Batched vs one target: the same closed forms over other array shapes (NumPy's
+        # SIMD sin/cos may round differently per path): |p| <~ 1 m, |v| <~ 1 m/s, so a
+        # few eps, far below any parameter mix-up between episodes (>= 1e-3).
+        np.testing.assert_allclose(k.p[:, b], kb.p, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(k.v[:, b], kb.v, rtol=0, atol=1e-13)
 
 
 def test_seed000_cosine_is_a_planar_cosine():
@@ -113,19 +117,23 @@ def test_van_loan_singer_transition_closed_form():
     np.testing.assert_allclose(Q, Q_ref, rtol=1e-10, atol=1e-18)
 
 
+@pytest.mark.two_paths
 @pytest.mark.parametrize("tg", [SingerTarget(), RandomJerkTarget()], ids=lambda x: type(x).__name__)
 def test_random_targets_deterministic_and_batch_equals_loop(tg):
     t = np.arange(50) / 30.0
     a = tg.simulate(t, np.random.default_rng(3), batch=4)
     b = tg.simulate(t, np.random.default_rng(3), batch=4)
     assert a.p.shape == (50, 4, 3)
-    np.testing.assert_array_equal(a.p, b.p)
+    np.testing.assert_array_equal(a.p, b.p)                  # a repeat under the same seed: bit for bit
     gens = [np.random.default_rng(s) for s in (1, 2)]
     kb = tg.simulate(t, gens)
     for i, s in enumerate((1, 2)):
         k1 = tg.simulate(t, np.random.default_rng(s))
         assert k1.p.shape == (50, 3)
-        np.testing.assert_array_equal(kb.p[:, i], k1.p)
+        # Batched vs single episode: the same draws through a 50-step linear recursion over
+        # other array shapes; rounding accumulates to ~50 eps |p| (|p| < 0.5 m), while
+        # another episode's stream differs by ~0.1 m.
+        np.testing.assert_allclose(kb.p[:, i], k1.p, rtol=0, atol=1e-12)
     np.testing.assert_allclose(a.p[0], np.broadcast_to(tg.p0, (4, 3)))
 
 

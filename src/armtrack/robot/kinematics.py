@@ -198,6 +198,14 @@ def jacobian(robot: Robot, q, frame: str = "world") -> np.ndarray:
     return J.transpose(2, 0, 1).reshape(batch + (6, robot.n))
 
 
+#: ``fkine_jacobian(..., backend="auto")`` uses the Numba kernel for batches of
+#: at least this many configurations and the NumPy reference path below it.
+#: Module-level so that tests (or a caller tuning for a machine) can move the
+#: switch, e.g. ``monkeypatch.setattr(kinematics, "NUMBA_MIN_BATCH", 1)``;
+#: ``backend="numpy"`` / ``"numba"`` force a path at any size.
+NUMBA_MIN_BATCH = 256
+
+
 def fkine_jacobian(robot: Robot, q, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """Tool pose and world-axes geometric Jacobian in one pass.
 
@@ -207,7 +215,7 @@ def fkine_jacobian(robot: Robot, q, backend: str = "auto") -> tuple[np.ndarray, 
     backend : {"auto", "numpy", "numba"}
         "numpy" is the reference path; "numba" loops over the batch in
         compiled code (faster for large batches); "auto" picks numba for
-        batches of 256 or more.
+        batches of :data:`NUMBA_MIN_BATCH` (256) or more.
 
     Returns
     -------
@@ -216,7 +224,7 @@ def fkine_jacobian(robot: Robot, q, backend: str = "auto") -> tuple[np.ndarray, 
     """
     q2, batch = _as_q(robot, q)
     if backend == "auto":
-        backend = "numba" if q2.shape[0] >= 256 else "numpy"
+        backend = "numba" if q2.shape[0] >= NUMBA_MIN_BATCH else "numpy"
     if backend == "numba":
         from armtrack.robot._kin_numba import fk_jac_batch, robot_arrays
         N = q2.shape[0]
