@@ -18,9 +18,10 @@ ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
 
 
-def run(*args, cwd=None, timeout=900):
+def run(*args, cwd=None, timeout=900, env_cols=False):
+    env = {**ENV, "COLUMNS": "160"} if env_cols else ENV
     return subprocess.run([sys.executable, "-m", "armtrack.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=cwd, env=ENV)
+                          timeout=timeout, cwd=cwd, env=env)
 
 
 def test_reproduce_all_quick_writes_the_index_linking_every_report(tmp_path):
@@ -150,3 +151,22 @@ def test_peer_models_without_their_packages_say_what_to_install():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.count("pip install 'armtrack[bench]'") == 2, r.stdout
+
+
+def test_compare_shows_each_runs_metrics_and_accepts_the_log_folder(tmp_path):
+    base = ('duration = 0.5\n[robot]\nmodel = "planar2"\n[reference]\ntype = "circle"\n'
+            'params = { center = [1.0, 0.5], radius = 0.3 }\n[controller]\ntype = "pd"\n'
+            'params = { Kp = [KP, KP] }\n[output]\nlog_every = 20\n')
+    for name, kp in (("soft", 20.0), ("stiff", 400.0)):
+        (tmp_path / f"{name}.toml").write_text(base.replace("KP", str(kp)))
+        assert run("run", tmp_path / f"{name}.toml", "--out", tmp_path / name, "-q").returncode == 0
+    r = run("compare", tmp_path / "soft", tmp_path / "stiff" / "run", env_cols=True)
+    assert r.returncode == 0, r.stderr
+    row = next(line for line in r.stdout.splitlines() if "rms_error " in line or "rms_error│" in line
+               or line.strip("│┃ ").startswith("rms_error"))
+    shown = [float(x) for x in re.findall(r"[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?", row.split("rms_error", 1)[1])]
+    want = [json.loads((tmp_path / n / "metrics.json").read_text())["rms_error"] for n in ("soft", "stiff")]
+    assert shown == pytest.approx(want, rel=5e-4)
+    assert want[1] < want[0]                       # the stiffer PD tracks the circle better
+    bad = run("compare", tmp_path / "soft", tmp_path / "nothing")
+    assert bad.returncode == 2 and "metrics.json" in bad.stderr
