@@ -75,6 +75,58 @@ def test_urscript_round_trip():
     assert np.all((qq >= r.qlim[0]) & (qq <= r.qlim[1]))          # radians
 
 
+class _URRuntime:
+    """The URScript motion functions used by the exporter, with the signatures of the
+    UR Script Manual (e-Series): movej(q, a=1.4, v=1.05, t=0, r=0),
+    servoj(q, a, v, t=0.002, lookahead_time=0.1, gain=300), stopj(a).  Recording
+    calls lets Python's own parser and call binding check the program: a wrong
+    keyword, a missing argument or an unbalanced block fails here, not in a regex."""
+
+    def __init__(self):
+        self.calls = []
+
+    def movej(self, q, a=1.4, v=1.05, t=0, r=0):
+        self.calls.append(("movej", list(q), t))
+
+    def servoj(self, q, a=0.0, v=0.0, t=0.002, lookahead_time=0.1, gain=300):
+        assert 0.03 <= lookahead_time <= 0.2 and 100 <= gain <= 2000   # the manual's ranges
+        self.calls.append(("servoj", list(q), t))
+
+    def stopj(self, a):
+        assert a > 0
+        self.calls.append(("stopj", None, 0.0))
+
+
+def _run_urscript(text):
+    """Execute a URScript program of the exporter's subset with Python: ``def name():`` blocks
+    closed by ``end`` at the same indentation (URScript) become indented Python blocks."""
+    import ast
+    lines = []
+    for line in text.splitlines():
+        if line.strip() == "end":
+            continue                            # the block is closed by indentation in Python
+        lines.append(line)
+    tree = ast.parse("\n".join(lines))         # a syntax error in the program fails here
+    calls = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}
+    rt = _URRuntime()
+    defs = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
+    assert calls <= {"movej", "servoj", "stopj"} | defs, calls
+    exec(compile(tree, "<urscript>", "exec"), {"movej": rt.movej, "servoj": rt.servoj, "stopj": rt.stopj,
+                                                "__builtins__": {}})
+    return rt.calls
+
+
+def test_urscript_program_runs_on_a_runtime_with_the_manuals_signatures():
+    r = load_zoo("ur5")
+    t, q = traj(r)
+    text = to_urscript(r, t, q, header="test\nsecond line")
+    assert text.count("\nend\n") == 1 and text.rstrip().endswith("()")
+    calls = _run_urscript(text)
+    assert [c[0] for c in calls] == ["movej"] + ["servoj"] * (len(t) - 1) + ["stopj"]
+    np.testing.assert_allclose([c[1] for c in calls[:-1]], q, atol=ATOL)
+    np.testing.assert_allclose([c[2] for c in calls[1:-1]], np.diff(t), atol=1e-6)
+
+
 @pytest.mark.parametrize("model", ["ur5", "puma560", "elbow3"])
 def test_rapid_round_trip_in_degrees(model):
     r = load_zoo(model)
