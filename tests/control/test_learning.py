@@ -6,7 +6,8 @@ from hypothesis import given, settings, strategies as st
 
 from armtrack.control.learning import (ILCFeedforwardParams, ILCParams, IterativePDParams, SearchSpace,
                                        ilc_contraction, ilc_update, iterative_pd, lifted_matrix, q_filter,
-                                       run_ilc, simulate_evaluator)
+                                       run_ilc)
+from armtrack.experiments.learning_runs import simulate_evaluator
 from armtrack.control.task_pd import TaskPDParams, TaskReference
 from armtrack.errors import InputError
 from armtrack.robot.io import load_zoo
@@ -178,7 +179,7 @@ def test_batched_candidates_equal_one_by_one_on_arm():
         assert one["w_max"][0] == pytest.approx(batch["w_max"][i], rel=1e-12, abs=1e-15)
         assert one["mean_abs"][0] == pytest.approx(batch["mean_abs"][i], rel=1e-12, abs=1e-15)
     # The fused kernel gives the same numbers.
-    from armtrack.control.task_pd import clik_kinematic_fused
+    from armtrack.sim.fused_clik import clik_kinematic_fused
     fr = clik_kinematic_fused(arm, TaskReference(helix), KinematicPlant(arm, time_constant=2e-3, vlim=np.full(3, np.inf)), q0, kp[:3, None], td[:3, None], 0.4,
                               dt=1e-3, control_rate=500, sample_times=np.arange(5) * 0.1)
     w = np.linalg.norm(helix(fr.t)[0][:, None] - fr.tool_pos, axis=-1)

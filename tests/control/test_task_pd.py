@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from armtrack.control.task_pd import (ResolvedAccelerationParams, TaskPDParams, TaskReference,
-                                      clik_kinematic_fused, dls_solve)
+from armtrack.control.task_pd import ResolvedAccelerationParams, TaskPDParams, TaskReference, dls_solve
 from armtrack.errors import InputError
 from armtrack.robot import kinematics as kin
 from armtrack.robot.io import load_zoo
 from armtrack.sim import KinematicPlant, RigidBodyPlant, simulate
+from armtrack.sim.fused_clik import clik_kinematic_fused
 
 
 @pytest.fixture(scope="module")

@@ -88,6 +88,50 @@ def test_soa_model_mismatch_and_saturation(puma, layout):
         np.testing.assert_allclose(getattr(b, k), getattr(a, k), rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("kernel", ["episode", "soa"])
+@pytest.mark.parametrize("fam,params", [
+    (ComputedTorque, dict(Kd=20.0, friction_comp=True)),
+    (ComputedTorque, dict(Kd=20.0, friction_comp=False)),
+    (PD, dict(Kd=10.0, gravity_comp=True))])
+def test_batched_plant_and_controller_inertials_equal_numpy_path(puma, layout, kernel, fam, params):
+    """Per-episode payloads in the plant, a per-episode controller model (pack_params, one row per
+    episode for each) and plant friction: both fused kernels equal the NumPy path."""
+    rng = np.random.default_rng(5)
+    B = 20
+    q0, Kp = _batch(rng, B, 6, Q0P)
+    p_in = D.inertials_of(puma).with_payload(rng.uniform(0.0, 3.0, B), com=(0.0, 0.0, 0.05))
+    c_in = D.inertials_of(puma).scaled(rng.uniform(0.8, 1.2, (B, 6)))
+    P = (ComputedTorqueParams if fam is ComputedTorque else PDParams)(Kp=Kp, **params)
+    kw = dict(q0=q0, duration=0.05, log_every=4, log_tool=False, plant=RigidBodyPlant(puma, inertials=p_in),
+              controller_inertials=c_in)
+    ref = sine_ref(Q0P, 0.3, W)
+    a = simulate(puma, fam, P, ref, fast=False, **kw)
+    layout(kernel)
+    b = simulate(puma, fam, P, ref, fast=True, **kw)
+    assert b.meta["fast"] and not a.meta["fast"]
+    for k in FIELDS:
+        np.testing.assert_allclose(getattr(b, k), getattr(a, k), rtol=0, atol=1e-10)
+
+
+def test_from_packed_matches_the_shared_packing(puma):
+    """The SoA kernel's inputs are read from the shared flat packing of robot._dynamics_numba."""
+    from armtrack.robot import _dynamics_numba as NB
+    inr = D.inertials_of(puma).with_payload(np.array([0.0, 2.0]), com=(0.0, 0.01, 0.05))
+    _, P2 = NB.pack_params(puma, inr, (2,), 2)
+    geo, base, grav, (m, com, Ic, mot, vis, cou) = _numba_soa.from_packed(P2, puma.n)
+    np.testing.assert_array_equal(base, puma.base)
+    np.testing.assert_array_equal(grav, puma.gravity)
+    np.testing.assert_array_equal(geo[:, 1], np.cos([ln.alpha for ln in puma.links]))
+    np.testing.assert_array_equal(m, inr.mass)
+    np.testing.assert_allclose(com, inr.com, rtol=0, atol=1e-15)
+    cc = np.sum(com * com, -1)[..., None, None]
+    Io = Ic + m[..., None, None] * (cc * np.eye(3) - com[..., :, None] * com[..., None, :])
+    np.testing.assert_allclose(Io, inr.I_o, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(mot, np.broadcast_to(inr.motor, (2, 6)))
+    np.testing.assert_array_equal(vis, np.broadcast_to(inr.viscous, (2, 6)))
+    np.testing.assert_array_equal(cou, np.broadcast_to(inr.coulomb, (2, 6)))
+
+
 @pytest.mark.parametrize("conv,pp", [("dh", 0.4), ("mdh", 0.4), ("mdh", 0.0)])
 def test_soa_random_chains_prismatic(layout, conv, pp):
     from armtrack.robot.random_chain import random_robot

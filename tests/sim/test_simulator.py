@@ -12,7 +12,6 @@ from armtrack.robot import kinematics as kin
 from armtrack.sim import (ForceImpulse, ForceStep, KinematicPlant, PayloadStep, RigidBodyPlant,
                           RunLog, TorqueNoise, constant_reference, joint_reference,
                           mechanical_energy, simulate)
-from armtrack.sim import _numba
 
 from conftest import sine_ref
 
@@ -80,16 +79,39 @@ def test_fused_numba_loop_equals_numpy_path(puma):
             np.testing.assert_allclose(getattr(b, k), getattr(a, k), rtol=0, atol=1e-10)
 
 
-def test_numba_kernels_match_dynamics(puma):
-    from armtrack.robot.random_chain import random_robot
-    rng = np.random.default_rng(3)
-    for r in (puma, random_robot(rng, 5, convention="mdh", prismatic_prob=0.4)):
-        q, qd, qdd = rng.normal(size=(3, r.n))
-        np.testing.assert_allclose(_numba.rnea_nb(r, q, qd, qdd, friction=True),
-                                   D.rnea(r, q, qd, qdd, friction=True), atol=1e-11)
-        np.testing.assert_allclose(_numba.mass_matrix_nb(r, q), D.mass_matrix(r, q), atol=1e-12)
-        np.testing.assert_allclose(_numba.forward_dynamics_nb(r, q, qd, qdd, friction=True),
-                                   D.forward_dynamics(r, q, qd, qdd, friction=True), atol=1e-10)
+@pytest.mark.parametrize("fam", ["computed_torque", "pd"])
+def test_fused_step_is_the_reference_dynamics(puma, fam):
+    """Every logged fused step against the NumPy reference of robot.dynamics (backend="numpy").
+
+    Per-episode plant inertials (payloads), a per-episode controller model and
+    friction in the plant (sign model, ``plant.has_friction``) and in computed
+    torque's compensation: the logged qdd is the plant's forward dynamics at the
+    logged (q, qd, tau), the logged tau is the controller law on its own model.
+    Tolerance: ~1e-12 relative to |qdd| ~ 1e2 rad/s^2 and |tau| ~ 1e2 N m, summed
+    in a different order by the NumPy path.
+    """
+    ref = sine_ref(Q0P, 0.3, np.array([1.0, 0.8, 1.2, 1.5, 1.1, 0.9]))
+    B = 3
+    p_in = D.inertials_of(puma).with_payload(np.array([0.0, 1.5, 3.0]), com=(0.0, 0.0, 0.05))
+    c_in = D.inertials_of(puma).scaled(np.array([[1.0] * 6, [1.1] * 6, [0.9, 1.0, 1.2, 1.0, 0.8, 1.0]]))
+    plant = RigidBodyPlant(puma, inertials=p_in)
+    assert plant.has_friction
+    Kp = np.array([[100.0] * 6, [60.0] * 6, [150.0] * 6])
+    p = (ComputedTorqueParams(Kp=Kp, Kd=20.0, friction_comp=True) if fam == "computed_torque"
+         else PDParams(Kp=Kp, Kd=10.0, gravity_comp=True))
+    log = simulate(puma, fam, p, ref, 0.05, q0=np.stack([Q0P + 0.05, Q0P - 0.03, Q0P]), plant=plant,
+                   controller_inertials=c_in, fast=True, log_every=5, log_tool=False)
+    assert log.meta["fast"] and log.q.shape == (11, B, 6)
+    q, qd, tau = log.q, log.qd, log.tau
+    qdd = D.forward_dynamics(puma, q, qd, tau, inertials=p_in, friction=True, backend="numpy")
+    np.testing.assert_allclose(log.qdd, qdd, rtol=0, atol=1e-9)
+    e, ed = log.ref["q_d"] - q, log.ref["qd_d"] - qd
+    if fam == "computed_torque":
+        v = log.ref["qdd_d"] + 20.0 * ed + Kp * e
+        expect = D.rnea(puma, q, qd, v, inertials=c_in, friction=True, backend="numpy")
+    else:
+        expect = Kp * e + 10.0 * ed + D.gravity_torque(puma, q, inertials=c_in, backend="numpy")
+    np.testing.assert_allclose(tau, expect, rtol=0, atol=1e-9)
 
 
 # ---------------------------------------------------------------- computed torque

@@ -109,11 +109,23 @@ def as_gain(value, B: int, n: int, name: str = "gain") -> np.ndarray:
 
 class Controller:
     """Base of every controller family.  Subclasses set ``command_type`` and
-    ``Params`` and implement the two static methods below."""
+    ``Params`` and implement the two static methods below.
+
+    A family that the simulator's fused Numba loop (:mod:`armtrack.sim._numba`)
+    can run declares it on its own class (declarations are not inherited: a
+    subclass may change ``step``): ``FUSED_KERNEL`` names the kernel ("pd" or
+    "computed_torque") and ``FUSED_FIELDS`` lists the Params fields that
+    kernel implements.  ``simulate(fast=...)`` uses the fused loop only when
+    every field of the params dataclass is listed, so adding a Params field
+    without implementing it there makes ``fast="auto"`` fall back to the
+    NumPy path (and ``fast=True`` raise) instead of ignoring the field.
+    """
 
     command_type: ClassVar[CommandType] = "torque"
     Params: ClassVar[type] = object
     name: ClassVar[str] = ""
+    FUSED_KERNEL: ClassVar[str | None] = None
+    FUSED_FIELDS: ClassVar[frozenset] = frozenset()
 
     @staticmethod
     def init(params, robot, B: int, rng: np.random.Generator, inertials=None) -> Any:

@@ -56,6 +56,9 @@ class PD(Controller):
 
     command_type = "torque"
     Params = PDParams
+    #: The fused loop (armtrack.sim._numba) implements all of PDParams.
+    FUSED_KERNEL = "pd"
+    FUSED_FIELDS = frozenset({"Kp", "Kd", "gravity_comp"})
 
     @staticmethod
     def init(params: PDParams, robot, B: int, rng, inertials=None) -> JointControllerState:
@@ -91,6 +94,9 @@ class ComputedTorque(Controller):
 
     command_type = "torque"
     Params = ComputedTorqueParams
+    #: The fused loop (armtrack.sim._numba) implements all of ComputedTorqueParams.
+    FUSED_KERNEL = "computed_torque"
+    FUSED_FIELDS = frozenset({"Kp", "Kd", "friction_comp"})
 
     @staticmethod
     def init(params: ComputedTorqueParams, robot, B: int, rng, inertials=None) -> JointControllerState:

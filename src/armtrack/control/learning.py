@@ -36,6 +36,10 @@ a Gaussian over the (optionally log-scaled) box is refitted to the elite
 fraction of each batch.  The paper says only that "each iteration
 corresponds to a new set of PD parameters"; these are our documented
 choices.
+
+Everything here is a pure learning law or search over callables: this module
+runs no simulation (control/ never imports sim/).  Evaluators that run
+:func:`armtrack.sim.simulate` live in :mod:`armtrack.experiments.learning_runs`.
 """
 
 from __future__ import annotations
@@ -46,11 +50,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from armtrack.control.base import Controller, Measurement, Reference, register
-from armtrack.errors import DivergenceError, InputError
+from armtrack.errors import InputError
 
 __all__ = ["ILCParams", "ilc_gain", "ilc_update", "run_ilc", "ILCResult", "q_filter", "lifted_matrix",
            "ilc_contraction", "ILCFeedforward", "ILCFeedforwardParams", "SearchSpace", "IterativePDParams",
-           "IterativePDResult", "iterative_pd", "grid_candidates", "simulate_evaluator", "spatial_errors"]
+           "IterativePDResult", "iterative_pd", "grid_candidates", "spatial_errors"]
 
 
 # ---------------------------------------------------------------------------
@@ -460,47 +464,3 @@ def spatial_errors(p_d, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``w = ||p_d - p||`` over samples: (w (S, B), w_max (B,), mean (B,)) for p_d (S, B', 3), p (S, B, 3)."""
     w = np.linalg.norm(np.asarray(p_d) - np.asarray(p), axis=-1)
     return w, w.max(axis=0), w.mean(axis=0)
-
-
-def simulate_evaluator(robot, family, make_params, reference, duration, *, q0, sample_times, plant,
-                       dt=1e-3, control_rate=None, seed=0, **sim_kw):
-    """An ``evaluate(kp, td)`` for :func:`iterative_pd` that runs :func:`armtrack.sim.simulate`.
-
-    All candidates of a batch are episodes of one simulation.  A diverging
-    candidate (``DivergenceError``) gets ``w_max = inf`` and the batch is
-    re-run without it, so one unstable candidate does not cost the others.
-
-    Parameters
-    ----------
-    make_params : callable (kp (b,), td (b,)) -> the family's Params (gains (b, 3))
-    reference : TaskReference (its ``positions`` give the desired tool path)
-    sample_times : (S,) evaluation times, multiples of ``dt`` (the paper: 51 at 5 Hz)
-    """
-    from armtrack.sim import simulate
-    st = np.asarray(sample_times, float)
-    steps = np.round(st / dt).astype(int)
-    if np.any(np.abs(steps * dt - st) > 1e-9):
-        raise InputError("sample times must be multiples of dt", path="sample_times")
-    every = int(np.gcd.reduce(steps[steps > 0])) if np.any(steps > 0) else 1
-    p_d = reference.positions(st)[0]
-
-    def evaluate(kp, td):
-        kp, td = np.atleast_1d(kp), np.atleast_1d(td)
-        b = len(kp)
-        w_max, mean = np.full(b, np.inf), np.full(b, np.nan)
-        alive = np.arange(b)
-        while len(alive):
-            try:
-                log = simulate(robot, family, make_params(kp[alive], td[alive]), reference, duration,
-                               q0=np.broadcast_to(q0, (len(alive), robot.n)), plant=plant, dt=dt,
-                               control_rate=control_rate, seed=seed, log_every=every, **sim_kw)
-            except DivergenceError as e:
-                bad = int(e.state["episode"]) if getattr(e, "state", None) else 0
-                alive = np.delete(alive, bad)
-                continue
-            idx = np.round(st / (every * dt)).astype(int)
-            _, wm, mn = spatial_errors(p_d, log.tool_pos[idx])
-            w_max[alive], mean[alive] = wm, mn
-            break
-        return {"w_max": w_max, "mean_abs": mean}
-    return evaluate

@@ -30,6 +30,11 @@ inertials); batches of at least ``PARALLEL_MIN`` states run in parallel
 
 Kernels are compiled on first use and cached on disk (``cache=True``): the
 first run in a fresh environment spends some 10-20 s of CPU compiling.
+
+These are the one set of compiled rigid-body kernels: the simulator's fused
+closed loop (:mod:`armtrack.sim._numba`) calls ``_phys_fd``, ``_phys_rnea`` and
+``_phys_gravity`` directly on rows of :func:`pack_params`.  (Numba's cache does
+not see edits here from the callers' caches; see that module.)
 """
 
 from __future__ import annotations

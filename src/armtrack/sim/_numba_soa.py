@@ -1,9 +1,13 @@
 """Episode-innermost (struct-of-arrays) Numba kernel of the fused loop, for large B.
 
 Same math, step by step, as the per-episode fused loop in
-:mod:`armtrack.sim._numba` (world-frame Newton-Euler bias torque, composite
-rigid-body mass matrix, Cholesky solve, RK4 with the torque held, joint
-computed torque / PD with clipping): only the memory layout differs.  Every
+:mod:`armtrack.sim._numba`, which runs the shared scalar kernels of
+:mod:`armtrack.robot._dynamics_numba` (world-frame Newton-Euler bias torque,
+composite rigid-body mass matrix, Cholesky solve, RK4 with the torque held,
+joint computed torque / PD with clipping): only the memory layout differs.
+This is the one layout-specific copy of the rigid-body physics; it takes its
+parameters from the shared flat packing (:func:`from_packed`) and is checked
+against the shared kernels and the NumPy path in ``tests/sim/test_fast_soa.py``.  Every
 quantity holds ``L = LANES`` episodes of one block, and every innermost loop
 runs over those lanes, so LLVM vectorises the arithmetic (AVX2 / AVX-512)
 across episodes.
@@ -39,7 +43,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import numba as nb
 
-__all__ = ["LANES", "Layout", "layout", "run_blocks", "sincos_soa"]
+__all__ = ["LANES", "Layout", "layout", "run_blocks", "sincos_soa", "from_packed"]
 
 #: Episodes per block (lanes of the innermost loops).  A block's work buffer is
 #: 146 fields x 8 records x 64 lanes (584 kB for n = 6), inside a 1 MB L2;
@@ -57,6 +61,47 @@ _S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.9841
 _S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
 _C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
 _C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+
+
+def from_packed(P2, n: int):
+    """This kernel's inputs from the shared flat packing of :mod:`armtrack.robot._dynamics_numba`.
+
+    Parameters
+    ----------
+    P2 : (Bp, K) float64
+        Rows from :func:`armtrack.robot._dynamics_numba.pack_params` (one
+        shared row or one per episode; the geometry is read from row 0).
+    n : int
+        Number of links.
+
+    Returns
+    -------
+    geo : (n, 7) [a, cos alpha, sin alpha, d, theta, offset, prismatic]
+    base : (4, 4) base pose
+    gravity : (3,) world gravity (m/s^2)
+    inertials : tuple
+        mass (Bp, n) kg, com (Bp, n, 3) m (link frame), Icom (Bp, n, 3, 3)
+        kg m^2 (about the COM, link axes), motor, viscous, coulomb (Bp, n).
+    """
+    from armtrack.robot._dynamics_numba import _HDR, _STRIDE
+    P2 = np.asarray(P2, dtype=float)
+    Bp = P2.shape[0]
+    links = P2[:, _HDR:_HDR + _STRIDE * n].reshape(Bp, n, _STRIDE)
+    geo = np.ascontiguousarray(links[0, :, 0:7])
+    base = np.eye(4)
+    base[:3, :3] = P2[0, 0:9].reshape(3, 3)
+    base[:3, 3] = P2[0, 9:12]
+    grav = np.ascontiguousarray(P2[0, 12:15])
+    m = np.ascontiguousarray(links[:, :, 7])
+    h = links[:, :, 8:11]
+    Io = links[:, :, 11:20].reshape(Bp, n, 3, 3)
+    mm = m[..., None]
+    c = np.where(mm > 0, h / np.where(mm > 0, mm, 1.0), 0.0)
+    cc = np.sum(c * c, axis=-1)[..., None, None]
+    Ic = Io - m[..., None, None] * (cc * np.eye(3) - c[..., :, None] * c[..., None, :])
+    return geo, base, grav, (m, np.ascontiguousarray(c), np.ascontiguousarray(Ic),
+                             np.ascontiguousarray(links[:, :, 20]), np.ascontiguousarray(links[:, :, 21]),
+                             np.ascontiguousarray(links[:, :, 22]))
 
 
 @nb.njit(inline="always", fastmath=_FM, error_model="numpy")
@@ -739,7 +784,8 @@ def run_blocks(k0, nsteps, N, x, geo, mdh, base, gravity, pin, pfric, cin, share
     """One chunk of steps for all episodes, blocks of LANES, split over Numba's thread count.
 
     ``geo`` is (n, 7) [a, cos alpha, sin alpha, d, theta, offset, prismatic];
-    the rest as in :func:`armtrack.sim._numba._chunk`.  Each thread runs a
+    the rest as in :func:`armtrack.sim._numba._chunk`
+    (parameters from :func:`from_packed`).  Each thread runs a
     contiguous range of blocks (the compiled driver releases the GIL); threads
     write disjoint episodes of ``x``, ``status`` and the logs.
     """

@@ -204,11 +204,14 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
         Save the log there when (and only when) the run succeeds.
     fast : "auto", True or False
         Use the fused Numba loop when the configuration allows it
-        (rigid plant, joint computed torque / PD, RK4, single rate, no
-        delays, disturbances or estimator); "auto" uses it when possible
-        (and ``B <= FAST_AUTO_MAX_B`` if that is set); True requires it,
-        False forbids it.  Large B runs episodes in SIMD lanes
-        (:mod:`armtrack.sim._numba_soa`).
+        (rigid plant, RK4, single rate, no delays, disturbances or
+        estimator, and a controller family that declares a fused kernel
+        implementing every field of its Params: ``FUSED_KERNEL`` /
+        ``FUSED_FIELDS``, today joint computed torque and PD); "auto" uses it
+        when possible (and ``B <= FAST_AUTO_MAX_B`` if that is set); True
+        requires it (InputError naming what is missing, e.g. the family and
+        its unimplemented Params fields), False forbids it.  Large B runs
+        episodes in SIMD lanes (:mod:`armtrack.sim._numba_soa`).
     progress : callable(fraction), optional
         Called with the fraction of time steps done, about every 1 % (the
         fused loop reports only its end).
@@ -283,15 +286,16 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
                 or controller_inertials is not None)
 
     from armtrack.sim import _numba
-    use_fast = _numba.can_use(robot, family, params, plant, integrator, estimator, sched,
-                              controller_robot, controller_inertials, kc, ks, sensor_delay,
-                              actuator_delay, reference, energy_bound) if fast else False
+    why = _numba.why_not(robot, family, params, plant, integrator, estimator, sched,
+                         controller_robot, controller_inertials, kc, ks, sensor_delay,
+                         actuator_delay, reference, energy_bound) if fast else "fast=False"
+    use_fast = why is None
     # Measured (benchmarks/sim.py): the fused loop (per-episode kernel for small B,
     # struct-of-arrays SIMD kernel for large B) is faster than the NumPy path at any B.
     if fast == "auto" and FAST_AUTO_MAX_B is not None and B > FAST_AUTO_MAX_B:
         use_fast = False
     if fast is True and not use_fast:
-        raise InputError("fast=True but this configuration has no fused Numba path", path="fast")
+        raise InputError(f"fast=True but this configuration has no fused Numba path: {why}", path="fast")
     if use_fast:
         log = _numba.run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every,
                          qd_bound, meta, controller_robot=c_robot, controller_inertials=controller_inertials)

@@ -40,11 +40,12 @@ import numpy as np
 
 from armtrack.control.learning import (ILCFeedforwardParams, ILCParams, IterativePDParams, SearchSpace,
                                        iterative_pd, run_ilc, spatial_errors)
-from armtrack.control.task_pd import TaskPDParams, TaskReference, clik_kinematic_fused
+from armtrack.control.task_pd import TaskPDParams, TaskReference
 from armtrack.fileio import atomic_write_text
 from armtrack.robot import kinematics as kin
 from armtrack.robot.ik import ik_elbow3
 from armtrack.robot.io import load_zoo
+from armtrack.sim.fused_clik import clik_kinematic_fused
 
 __all__ = ["run", "helix", "helix_joint", "PAPER_TABLE2", "joint_limit_report"]
 

@@ -1,0 +1,130 @@
+"""``fast`` never drops a Params field.
+
+For every registered controller family and every field of its Params: either
+the family runs on the fused Numba loop and the fused result moves when the
+field changes (and still equals the NumPy path), or ``simulate(fast=True)``
+refuses it with an InputError naming the family (and, for a family with a
+fused kernel, the fields that kernel lacks).
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from armtrack.control.base import get_controller, registered_controllers
+from armtrack.control.basic import PD, PDParams
+from armtrack.errors import InputError
+from armtrack.sim import KinematicPlant, RigidBodyPlant, simulate
+from armtrack.sim import _numba
+
+from conftest import sine_ref
+
+pytestmark = pytest.mark.two_paths          # fused loop against the NumPy path
+
+Q0P = np.array([0.1, 0.4, -0.6, 0.2, 0.5, -0.3])
+W = np.array([1.0, 0.8, 1.2, 1.5, 1.1, 0.9])
+FIELDS = ("q", "qd", "qdd", "tau")
+
+#: Families expected on the fused loop.  If one drops out (a new Params field
+#: the kernel does not implement), implement the field in armtrack.sim._numba
+#: or take the family out of this set knowingly.
+EXPECTED_FUSED = {"pd", "computed_torque"}
+
+#: Values for Params fields without a default.
+REQUIRED = {("ilc_feedforward", "u"): np.zeros((10, 1, 6))}
+
+
+def _params(name, family):
+    kw = {}
+    for f in dataclasses.fields(family.Params):
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            assert (name, f.name) in REQUIRED, f"add a value for {name}.{f.name} to REQUIRED"
+            kw[f.name] = REQUIRED[(name, f.name)]
+    return family.Params(**kw)
+
+
+def _plant(puma, family):
+    if family.command_type == "torque":
+        return RigidBodyPlant(puma)                 # puma560: friction, no torque limits
+    return KinematicPlant(puma, command=family.command_type)
+
+
+def _perturbed(value):
+    if isinstance(value, (bool, np.bool_)):
+        return not value
+    return np.asarray(value, float) * 1.5 + 1.0
+
+
+def _run(puma, family, params, fast):
+    return simulate(puma, family, params, sine_ref(Q0P, 0.3, W), 0.03, q0=np.stack([Q0P + 0.05, Q0P - 0.03]),
+                    plant=_plant(puma, family), fast=fast, log_every=3, log_tool=False)
+
+
+@pytest.mark.parametrize("name", registered_controllers())
+def test_every_params_field_is_fused_or_the_family_refuses_fast(puma, name):
+    family = get_controller(name)
+    base = _params(name, family)
+    try:
+        fused = _run(puma, family, base, True)
+    except InputError as e:
+        msg = str(e)
+        assert name not in EXPECTED_FUSED, f"{name} no longer runs fused: {msg}"
+        assert "fast=True" in msg and family.__name__ in msg and repr(name) in msg, msg
+        declared = family.__dict__.get("FUSED_FIELDS")
+        if declared is not None:
+            for f in dataclasses.fields(base):
+                if f.name not in declared:
+                    assert f.name in msg, msg
+        return
+    assert name in EXPECTED_FUSED, f"{name} runs fused: add it to EXPECTED_FUSED"
+    assert fused.meta["fast"]
+    assert family.FUSED_FIELDS == {f.name for f in dataclasses.fields(base)}
+    ref = _run(puma, family, base, False)
+    for k in FIELDS:
+        np.testing.assert_allclose(getattr(fused, k), getattr(ref, k), rtol=0, atol=1e-9)
+    for f in dataclasses.fields(base):
+        p = dataclasses.replace(base, **{f.name: _perturbed(getattr(base, f.name))})
+        a, b = _run(puma, family, p, True), _run(puma, family, p, False)
+        assert a.meta["fast"] and not b.meta["fast"]
+        for k in FIELDS:
+            np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-9,
+                                       err_msg=f"{name}.{f.name}: {k}")
+        moved = max(float(np.abs(getattr(a, k) - getattr(fused, k)).max()) for k in ("q", "tau"))
+        assert moved > 1e-6, f"changing {name}.{f.name} did not change the fused result"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _PDiParams(PDParams):
+    Ki: float = 5.0
+
+
+class _PDi(PD):
+    """PD plus a field the fused kernel does not implement (re-declares the fused fields)."""
+
+    Params = _PDiParams
+    FUSED_KERNEL = "pd"
+    FUSED_FIELDS = PD.FUSED_FIELDS
+
+
+class _PDInherited(PD):
+    """A subclass inherits no fused declaration (it may change step)."""
+
+
+def test_new_params_field_is_never_dropped(puma):
+    with pytest.raises(InputError, match=r"_PDi.*Ki"):
+        _run(puma, _PDi, _PDiParams(), True)
+    log = _run(puma, _PDi, _PDiParams(), "auto")
+    assert not log.meta["fast"]                    # falls back to the NumPy path
+    with pytest.raises(InputError, match="_PDInherited.*no fused kernel"):
+        _run(puma, _PDInherited, PDParams(), True)
+    assert not _run(puma, _PDInherited, PDParams(), "auto").meta["fast"]
+
+
+def test_declared_fields_are_what_the_kernel_reads():
+    for name in registered_controllers():
+        family = get_controller(name)
+        kernel = family.__dict__.get("FUSED_KERNEL")
+        if kernel is not None:
+            assert family.__dict__["FUSED_FIELDS"] == _numba.KERNELS[kernel], name
+            assert _numba.fused_kernel(family, _params(name, family)) == (kernel, None)
