@@ -616,3 +616,10 @@ def sir_step_numba(params, state, z, rng, R=None):
         k=state.k + 1,
     )
     return Estimate(mean, cov), new
+
+
+# The kernels above call sensing/_likelihood_numba's: recompile when that file changes.
+from armtrack import _numba_cache  # noqa: E402
+from armtrack.sensing import _likelihood_numba as _dep_lik  # noqa: E402
+
+_numba_cache.guard(globals(), _dep_lik)

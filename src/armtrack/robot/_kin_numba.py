@@ -282,3 +282,10 @@ def ik_lm_batch(a, alpha, d, theta, offset, prism, mdh, base, tool, Td, q0, star
         res_out[b] = best_r
         ok_out[b] = solved
         it_out[b] = it
+
+
+# The kernels above call _dynamics_numba._chol_solve: recompile when that file changes.
+from armtrack import _numba_cache  # noqa: E402
+from armtrack.robot import _dynamics_numba as _dep_dyn  # noqa: E402
+
+_numba_cache.guard(globals(), _dep_dyn)
