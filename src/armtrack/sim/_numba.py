@@ -26,9 +26,9 @@ in SIMD lanes (its own layout-specific copy of the physics, tested against
 these kernels and the NumPy path).
 
 Numba's on-disk cache does not notice changes to kernels defined in another
-file (numba issue #1833): after editing :mod:`armtrack.robot._dynamics_numba`,
-clear the ``__pycache__`` index of this module (or touch this file) so the
-fused loop is recompiled against the new kernels.
+file (numba issue #1833); :func:`armtrack._numba_cache.guard`, called at the
+end of this module, flushes this module's cache when
+:mod:`armtrack.robot._dynamics_numba` changes.
 
 Which controller families run here is declared by the families themselves:
 a class attribute ``FUSED_KERNEL`` ("pd" or "computed_torque") and
