@@ -3,11 +3,18 @@ print one clear line and exit with status 2 instead of a traceback."""
 
 from __future__ import annotations
 
+import re
+
 
 def _short(s, limit: int = 200) -> str:
     """A file name or field for a one-line message, shortened in the middle when very long."""
     s = str(s)
     return s if len(s) <= limit else f"{s[:limit // 2]}...({len(s)} characters)...{s[-limit // 2:]}"
+
+
+def _one_line(s: str) -> str:
+    """The CLI prints one line per error: line breaks (NumPy prints long arrays over several) become spaces."""
+    return re.sub(r"\s*[\r\n]+\s*", " ", s)
 
 
 class ArmtrackError(Exception):
@@ -36,7 +43,8 @@ class InputError(ArmtrackError):
             where += f"{_short(file)}: "
         if path:
             where += f"{_short(path)}: "
-        super().__init__(where + message)
+        # A value quoted from a file can be thousands of characters long: keep the line readable.
+        super().__init__(_one_line(where + _short(message, 600)))
 
 
 class ModelError(InputError):
@@ -49,7 +57,7 @@ class NumericalError(ArmtrackError):
     def __init__(self, message: str, t: float | None = None, state=None):
         self.t = t
         self.state = state
-        msg = message
+        msg = _one_line(message)
         if t is not None:
             msg += f" (at t = {t:.6g} s)"
         super().__init__(msg)

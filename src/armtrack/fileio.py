@@ -22,7 +22,8 @@ def describe(v) -> str:
     if isinstance(v, bool):
         return f"boolean {str(v).lower()}"
     if isinstance(v, str):
-        return f"string {v!r}"
+        from armtrack.errors import _short
+        return f"string {_short(repr(v), 80)}"
     if isinstance(v, list):
         return f"array of {len(v)}"
     if isinstance(v, dict):
@@ -91,6 +92,9 @@ def read_toml(path) -> dict:
     except RecursionError:
         # tomllib parses nested arrays / inline tables recursively.
         raise InputError("invalid TOML: arrays or tables nested too deeply", file=str(path)) from None
+    except ValueError as e:
+        # int() refuses integers of more than sys.get_int_max_str_digits() (4300) digits.
+        raise InputError(f"invalid TOML: {e}", file=str(path)) from None
 
 
 def path_kind(path) -> str | None:
@@ -118,3 +122,20 @@ def path_kind(path) -> str | None:
         return "file"
     return "other"
 
+
+
+def safe_join(root, name) -> Path:
+    """``root / name`` resolved, refusing a name that leaves ``root``.
+
+    Names taken from user files (a scenario's ``name``, a sweep's run ids)
+    must not write outside the output directory: ``..``, absolute paths and
+    symbolic links pointing out are an :class:`InputError`.
+    """
+    base = Path(root).resolve()
+    try:
+        p = (base / str(name)).resolve()
+    except (OSError, ValueError) as e:
+        raise InputError(f"invalid name {name!r}: {e}", file=str(root)) from None
+    if p != base and base not in p.parents:
+        raise InputError(f"the name {name!r} leaves the output directory {base}", file=str(root))
+    return p

@@ -135,17 +135,27 @@ def compare(runs):
     Example:
       armtrack compare runs/ct runs/rbf
     """
+    from armtrack.fileio import path_kind
+
+    def is_file(p):
+        return path_kind(p) == "file"       # a name the OS refuses (too long, NUL) is an InputError
+
     table = {}
     for r in runs:
         f = Path(r) / "metrics.json"
-        if not f.is_file() and (Path(r).parent / "metrics.json").is_file() and (Path(r) / "runlog.json").is_file():
+        if not is_file(f) and is_file(Path(r).parent / "metrics.json") and is_file(Path(r) / "runlog.json"):
             f = Path(r).parent / "metrics.json"  # the run/ log folder inside a run folder
-        if not f.is_file():
+        if not is_file(f):
             raise InputError("no metrics.json here (expected a folder written by `armtrack run`)", file=str(r))
         try:
-            table[f.parent.name or str(r)] = json.loads(f.read_text("utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            m = json.loads(f.read_text("utf-8"))
+        except ValueError as e:      # JSONDecodeError, UnicodeDecodeError, an integer of > 4300 digits
             raise InputError(f"invalid JSON: {e}", file=str(f)) from None
+        except RecursionError:
+            raise InputError("invalid JSON: nested too deeply", file=str(f)) from None
+        if not isinstance(m, dict):
+            raise InputError("expected a JSON object of metrics (name: value)", file=str(f))
+        table[f.parent.name or str(r)] = m
     _print_metrics(table)
 
 

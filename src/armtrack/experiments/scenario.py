@@ -101,7 +101,11 @@ class _V:
             raise self.err(path, f"expected a number, got {_tname(v)}")
         if integer and not isinstance(v, int):
             raise self.err(path, f"expected an integer, got {v!r}")
-        x = float(v)
+        try:
+            x = float(v)
+        except OverflowError:          # a TOML integer beyond any float
+            raise self.err(path, f"expected a magnitude <= {MAX_ABS:g}, got an integer of {len(str(v))} digits") \
+                from None
         if not math.isfinite(x):
             raise self.err(path, f"expected a finite number, got {v}")
         if lo is not None and (x <= lo if lo_open else x < lo):
@@ -111,6 +115,12 @@ class _V:
         if hi is None and abs(x) > MAX_ABS:
             raise self.err(path, f"expected a magnitude <= {MAX_ABS:g} (SI units), got {v}")
         return int(v) if integer else x
+
+    def at_least(self, x, path, least, unit):
+        """``x`` (a positive number) is at least ``least``: smaller values are absurd and overflow."""
+        if x < least:
+            raise self.err(path, f"expected a value >= {least:g} ({unit}), got {x:g}")
+        return x
 
     def choice(self, v, path, options):
         if v not in options:
@@ -180,7 +190,9 @@ def validate_scenario(d: dict, file: str | None = None) -> dict:
         out["description"] = V.string(d["description"], "description")
     out["seed"] = V.num(d.get("seed", 0), "seed", lo=0, hi=2**63 - 1, integer=True)
     out["duration"] = V.num(d["duration"], "duration", lo=0, lo_open=True, hi=MAX_DURATION)
-    out["dt"] = V.num(d.get("dt", 1e-3), "dt", lo=0, lo_open=True, hi=0.1)
+    # (>= 1 us: the run's log is then a valid trajectory for 'armtrack verify', whose finite
+    # differences need samples at least 1e-6 s apart.)
+    out["dt"] = V.at_least(V.num(d.get("dt", 1e-3), "dt", lo=0, lo_open=True, hi=0.1), "dt", 1e-6, "s")
     out["episodes"] = V.num(d.get("episodes", 1), "episodes", lo=1, hi=100_000, integer=True)
     steps = out["duration"] / out["dt"] * out["episodes"]
     if steps > MAX_STEPS:
@@ -219,6 +231,10 @@ def validate_scenario(d: dict, file: str | None = None) -> dict:
                 raise V.err(f"plant.{k}", "only for plant.type = 'rigid_body'")
         plant["command"] = V.choice(p.get("command", "position"), "plant.command", ("position", "velocity"))
         plant["order"] = V.num(p.get("order", 1), "plant.order", lo=0, hi=2, integer=True)
+        orders = {"position": (1, 2), "velocity": (0, 1)}[plant["command"]]
+        if plant["order"] not in orders:
+            raise V.err("plant.order", f"a {plant['command']}-commanded servo has order {orders[0]} or {orders[1]}, "
+                                       f"got {plant['order']}")
         plant["time_constant"] = V.num(p.get("time_constant", 0.05), "plant.time_constant", lo=0, lo_open=True)
         plant["wn"] = V.num(p.get("wn", 30.0), "plant.wn", lo=0, lo_open=True)
         plant["zeta"] = V.num(p.get("zeta", 1.0), "plant.zeta", lo=0)
@@ -233,6 +249,12 @@ def validate_scenario(d: dict, file: str | None = None) -> dict:
             raise V.err("reference.type", f"unknown reference {rtype!r} (expected one of: {', '.join(sorted(TR.REFERENCES))})")
         space = V.choice(ref.get("space", "task"), "reference.space", ("task", "joint"))
         params = V.table(ref.get("params", {}), "reference.params", _init_fields(TR.REFERENCES[rtype]))
+        for k, v in params.items():
+            if k == "columns" and isinstance(v, list):     # csv: value column names
+                for i, x in enumerate(v):
+                    _check_numbers(V, x, f"reference.params.{k}[{i}]", strings=True)
+                continue
+            _check_numbers(V, v, f"reference.params.{k}", strings=k in ("path", "bc", "interpolation", "source"))
         params = copy.deepcopy(params)
         if "path" in params and base_dir is not None and not Path(params["path"]).is_absolute():
             params["path"] = str(base_dir / params["path"])
@@ -294,7 +316,13 @@ def validate_scenario(d: dict, file: str | None = None) -> dict:
     ctrl = {"type": ctype, "params": cparams,
             "model_scale": V.num(c.get("model_scale", 1.0), "controller.model_scale", lo=0, lo_open=True)}
     if "rate" in c:
-        ctrl["rate"] = V.num(c["rate"], "controller.rate", lo=0, lo_open=True, hi=1.0 / out["dt"] + 1e-9)
+        rate = V.at_least(V.num(c["rate"], "controller.rate", lo=0, lo_open=True, hi=1.0 / out["dt"] + 1e-9),
+                          "controller.rate", 1.0 / MAX_DURATION, "Hz")
+        k = round(1.0 / (rate * out["dt"]))
+        if k < 1 or abs(k * rate * out["dt"] - 1.0) > 1e-9:
+            raise V.err("controller.rate", f"{rate:g} Hz does not divide the plant rate {1 / out['dt']:g} Hz "
+                                           "(rates must be the plant rate / an integer)")
+        ctrl["rate"] = rate
     out["controller"] = ctrl
 
     # disturbances
@@ -319,6 +347,9 @@ def validate_scenario(d: dict, file: str | None = None) -> dict:
                 dd[k] = V.vec(v, f"{pth}.{k}", 3)
             elif k == "std" and isinstance(v, list):
                 dd[k] = V.vec(v, f"{pth}.{k}", n, f" for {model}")
+                for j, x in enumerate(dd[k]):
+                    if x < 0:
+                        raise V.err(f"{pth}.{k}[{j}]", f"expected a value >= 0, got {x}")
             elif k == "t_off":
                 dd[k] = V.num(v, f"{pth}.{k}", lo=0) if not (isinstance(v, float) and v == math.inf) else v
             else:
@@ -338,8 +369,50 @@ def validate_scenario(d: dict, file: str | None = None) -> dict:
     out["output"] = {"log_every": V.num(o.get("log_every", 10), "output.log_every", lo=1, integer=True)}
     if "verify" in d:
         vv = V.table(d["verify"], "verify", {"cell"}, required=("cell",))
-        out["verify"] = {"cell": V.string(vv["cell"], "verify.cell")}
+        cell = V.string(vv["cell"], "verify.cell")
+        _check_cell(V, cell, base_dir, n)
+        out["verify"] = {"cell": cell}
     return out
+
+
+def _check_numbers(V, v, path, strings=False, depth=0):
+    """A reference's or target's free-form parameter: a number, or an array (of arrays) of numbers, each
+    finite with a magnitude <= MAX_ABS -- or, for ``strings`` fields (file path, options), a string."""
+    if isinstance(v, str):
+        if not strings:
+            raise V.err(path, f"expected a number or an array of numbers, got {_tname(v)}")
+        if not v:
+            raise V.err(path, "expected a non-empty string")
+        return
+    if isinstance(v, list):
+        if depth >= 2:
+            raise V.err(path, "expected a number, an array or an array of arrays of numbers (nested too deeply)")
+        if strings:
+            raise V.err(path, f"expected a string, got {_tname(v)}")
+        for i, x in enumerate(v):
+            _check_numbers(V, x, f"{path}[{i}]", depth=depth + 1)
+        return
+    if strings:
+        raise V.err(path, f"expected a string, got {_tname(v)}")
+    V.num(v, path)
+
+
+def _check_cell(V, cell: str, base_dir, n: int) -> None:
+    """The [verify] cell file exists and is a valid cell for this robot -- checked before anything runs
+    (a missing, unreadable or malformed cell would otherwise fail only after the simulation)."""
+    from armtrack.fileio import path_kind
+    from armtrack.verify.cell import load_cell
+
+    p = Path(cell) if base_dir is None or Path(cell).is_absolute() else Path(base_dir) / cell
+    try:
+        kind = path_kind(p)
+    except InputError as e:
+        raise V.err("verify.cell", e.detail) from None
+    if kind != "file":
+        from armtrack.errors import _short
+        raise V.err("verify.cell", (f"cell file not found: {_short(p)}" if kind is None else
+                                    f"expected a cell TOML file, got a directory or a special file: {_short(p)}"))
+    load_cell(p, n_joints=n)
 
 
 def _validate_tracking(V, d, robot, model) -> dict:
@@ -350,6 +423,8 @@ def _validate_tracking(V, d, robot, model) -> dict:
     if ttype not in TR.TARGETS:
         raise V.err("target.type", f"unknown target {ttype!r} (expected one of: {', '.join(sorted(TR.TARGETS))})")
     tparams = V.table(tg.get("params", {}), "target.params", _init_fields(TR.TARGETS[ttype]))
+    for k, v in tparams.items():
+        _check_numbers(V, v, f"target.params.{k}")
     try:
         tobj = TR.make_target(ttype, **copy.deepcopy(tparams))
         if hasattr(tobj, "sample"):
@@ -365,8 +440,10 @@ def _validate_tracking(V, d, robot, model) -> dict:
     cm = V.table(d.get("camera", {}), "camera", {"fps", "baseline", "sigma_px", "latency_frames", "p_drop",
                                                   "p_outlier", "quantize"})
     out["camera"] = {
-        "fps": V.num(cm.get("fps", 30.0), "camera.fps", lo=0, lo_open=True, hi=1000.0),
-        "baseline": V.num(cm.get("baseline", 0.2), "camera.baseline", lo=0, lo_open=True, hi=10.0),
+        "fps": V.at_least(V.num(cm.get("fps", 30.0), "camera.fps", lo=0, lo_open=True, hi=1000.0), "camera.fps",
+                          0.1, "frames per second"),
+        "baseline": V.at_least(V.num(cm.get("baseline", 0.2), "camera.baseline", lo=0, lo_open=True, hi=10.0),
+                               "camera.baseline", 1e-3, "m: the cameras must be apart"),
         "sigma_px": V.num(cm.get("sigma_px", 0.5), "camera.sigma_px", lo=0),
         "latency_frames": V.num(cm.get("latency_frames", 2), "camera.latency_frames", lo=0, hi=1000, integer=True),
         "p_drop": V.num(cm.get("p_drop", 0.02), "camera.p_drop", lo=0, hi=1),
@@ -391,7 +468,9 @@ def _validate_tracking(V, d, robot, model) -> dict:
         elif k == "ess_threshold":
             est["options"][k] = V.num(v, f"estimator.options.{k}", lo=0, hi=1)
         else:
-            est["options"][k] = V.num(v, f"estimator.options.{k}", lo=1, hi=1_000_000, integer=True)
+            # (n_samples: a covariance needs at least two.)
+            est["options"][k] = V.num(v, f"estimator.options.{k}", lo=2 if k == "n_samples" else 1, hi=1_000_000,
+                                      integer=True)
     out["estimator"] = est
     return out
 
@@ -891,7 +970,13 @@ def run_scenario(path, out_dir, progress=None) -> dict:
     out = Path(out_dir)
     if progress:
         progress(0.1, 1.0, "simulating")
-    sc, log = simulate_scenario(spec)
+    try:
+        sc, log = simulate_scenario(spec)
+    except InputError as e:
+        # Found only while building the run (an unreachable start, ...): still name the file.
+        if e.file is None:
+            raise InputError(e.detail, file=str(path), path=e.path) from None
+        raise
     if progress:
         progress(0.7, 1.0, "writing")
     met = metrics_of(sc, log)

@@ -181,7 +181,7 @@ def load_sweep(path) -> SweepSpec:
     if kind != "file":
         raise InputError(f"scenario file {_short(repr(d['scenario']), 120)} not found (relative to the sweep file)",
                          file=f, path="scenario")
-    from armtrack.experiments.scenario import load_scenario_dict
+    from armtrack.experiments.scenario import MAX_ABS, load_scenario_dict
     base = load_scenario_dict(sc_path)
     seeds = d.get("seeds", 1)
     if isinstance(seeds, bool) or not isinstance(seeds, (int, list)):
@@ -191,8 +191,9 @@ def load_sweep(path) -> SweepSpec:
             raise InputError(f"expected 1 <= seeds <= 100000, got {seeds}", file=f, path="seeds")
         seeds = tuple(range(seeds))
     else:
-        if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
-            raise InputError("expected a non-empty list of integers >= 0", file=f, path="seeds")
+        if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= 2**63 - 1
+                                for s in seeds):
+            raise InputError("expected a non-empty list of integers in 0 .. 2**63 - 1", file=f, path="seeds")
         seeds = tuple(seeds)
     mode = d.get("mode", "grid")
     if mode not in ("grid", "random"):
@@ -221,8 +222,10 @@ def load_sweep(path) -> SweepSpec:
                 raise InputError("unknown key (expected low, high, log)", file=f, path=f"{p}.{kk}")
         for kk in ("low", "high"):
             v = dist.get(kk)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise InputError("expected a finite number", file=f, path=f"{p}.{kk}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not -MAX_ABS <= v <= MAX_ABS:
+                raise InputError(f"expected a finite number of magnitude <= {MAX_ABS:g}", file=f, path=f"{p}.{kk}")
+        if "log" in dist and not isinstance(dist["log"], bool):
+            raise InputError("expected true or false", file=f, path=f"{p}.log")
         if not dist["low"] < dist["high"]:
             raise InputError("expected low < high", file=f, path=p)
         if dist.get("log", False) and dist["low"] <= 0:
@@ -271,6 +274,13 @@ def _check_value(v, f, p):
     if isinstance(v, list):
         for i, x in enumerate(v):
             _check_value(x, f, f"{p}[{i}]")
+    elif isinstance(v, dict):
+        for k, x in v.items():
+            _check_value(x, f, f"{p}.{k}")
+    elif not isinstance(v, (bool, int, float, str)):
+        # TOML dates and times: no scenario field takes one.
+        raise InputError(f"expected a number, string, boolean, array or table, got a {type(v).__name__}",
+                         file=f, path=p)
 
 
 # ------------------------------------------------------------------ registry

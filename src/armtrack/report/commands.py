@@ -18,11 +18,16 @@ def load_inputs(run_dir, *, model=None, cell=None, verification=None):
     from armtrack.robot.io import get_model
     from armtrack.sim.runlog import RunLog
 
+    from armtrack.fileio import path_kind
+
     run_dir = Path(run_dir)
-    if not run_dir.is_dir():
+    if path_kind(run_dir) != "dir":
         raise InputError("expected a run directory (holding runlog.npz and runlog.json)", file=str(run_dir))
     log = RunLog.load(run_dir)
     name = model or log.meta.get("robot")
+    if not model and name is not None and not isinstance(name, str):
+        raise InputError("expected the robot's model name (a string); give --model",
+                         file=str(RunLog.locate(run_dir) / "runlog.json"), path="meta.robot")
     if not name:
         raise InputError("the run log does not name its robot; give --model", file=str(run_dir / "runlog.json"),
                          path="meta.robot")
@@ -33,6 +38,10 @@ def load_inputs(run_dir, *, model=None, cell=None, verification=None):
             raise
         raise InputError(f"cannot load the run's robot {name!r} ({e.detail}); give --model",
                          file=str(run_dir / "runlog.json"), path="meta.robot") from None
+    if robot.n != log.n:
+        raise InputError(f"the run has {log.n} joints but the model {robot.name} has {robot.n}"
+                         + ("" if model else "; give --model"), file=str(RunLog.locate(run_dir) / "runlog.npz"),
+                         path="q")
     c = None
     if cell is not None:
         from armtrack.verify.cell import load_cell

@@ -163,10 +163,10 @@ def _status_from_dict(d: dict, file: str | None):
         return None, None
     try:
         st = np.asarray(st, dtype=np.int64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError("expected a list of integer status codes", file=file, path="status") from None
-    if st.ndim != 1 or np.any(st < 0):
-        raise InputError("expected a flat list of non-negative status codes", file=file, path="status")
+    if st.ndim != 1 or np.any(st < 0) or np.any(st >= 2**32):
+        raise InputError("expected a flat list of status codes in 0 .. 2**32 - 1", file=file, path="status")
     if t is not None:
         try:
             t = np.asarray(t, float)
@@ -193,13 +193,16 @@ def load_verification(v, file: str | None = None) -> dict:
         ``thickness`` (M,) float (m) or None, ``grid`` (int, int) or None, ``metrics`` dict.
     """
     if isinstance(v, (str, Path)):
+        from armtrack.fileio import path_kind
         p = Path(v)
-        if not p.is_file():
+        if path_kind(p) != "file":          # (a name the OS refuses is an InputError too)
             raise InputError("verification file not found", file=str(p))
         try:
             v = json.loads(p.read_text("utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        except ValueError as e:      # JSONDecodeError, UnicodeDecodeError, an integer of > 4300 digits
             raise InputError(f"invalid JSON: {e}", file=str(p)) from None
+        except RecursionError:
+            raise InputError("invalid JSON: arrays or objects nested too deeply", file=str(p)) from None
         file = str(p)
     if hasattr(v, "status") and hasattr(v, "traj"):  # an armtrack.verify Verification
         out = {"status": np.asarray(v.status, np.uint32), "t": np.asarray(v.traj.t, float), "events": [],

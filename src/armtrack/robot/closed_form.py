@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from armtrack.errors import ModelError
+from armtrack.robot.model import MAX_ABS
 
 __all__ = ["CLOSED_FORMS", "validate_params", "closed_form_mcg"]
 
@@ -43,9 +44,11 @@ def _liu_validate(params: dict, n: int) -> dict:
     if not isinstance(P, (list, tuple)) or len(P) != 5 or any(
             isinstance(x, bool) or not isinstance(x, (int, float)) for x in P):
         raise ModelError("expected an array of 5 numbers", path="P")
+    if any(abs(x) > MAX_ABS for x in P):
+        raise ModelError(f"expected 5 positive finite numbers <= {MAX_ABS:g}", path="P")
     P = tuple(float(x) for x in P)
     if not all(np.isfinite(P)) or min(P) <= 0:
-        raise ModelError("expected 5 positive finite numbers", path="P")
+        raise ModelError(f"expected 5 positive finite numbers <= {MAX_ABS:g}", path="P")
     # det D(q) = p1 p2 - p3^2 cos^2 q2 and D22 = p2 > 0, so D(q) is positive
     # definite for every q exactly when p1 p2 > p3^2 (a payload keeps it so:
     # it adds m (p1 l2^2 + p2 l1^2 - 2 p3 l1 l2) >= 0 to the determinant).
@@ -55,8 +58,8 @@ def _liu_validate(params: dict, n: int) -> dict:
     out = {"P": P}
     for k, dflt in (("l1", 1.0), ("l2", 1.0), ("g", 9.8)):
         v = params.get(k, dflt)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
-            raise ModelError("expected a positive number", path=k)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= MAX_ABS:
+            raise ModelError(f"expected a positive number <= {MAX_ABS:g}", path=k)
         out[k] = float(v)
     return out
 

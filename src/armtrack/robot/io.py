@@ -50,7 +50,7 @@ import tomli_w
 
 from armtrack.errors import InputError, ModelError
 from armtrack.fileio import atomic_write_text, read_toml, describe as _tname
-from armtrack.robot.model import ClosedFormDynamics, Link, Robot
+from armtrack.robot.model import MAX_ABS, ClosedFormDynamics, Link, Robot
 
 __all__ = ["load_model", "save_model", "model_from_dict", "model_to_dict", "zoo_names", "load_zoo",
            "get_model"]
@@ -67,9 +67,15 @@ _NUM = (int, float)
 def _num(v, path, file):
     if isinstance(v, bool) or not isinstance(v, _NUM):
         raise ModelError(f"expected a number, got {_tname(v)}", file=file, path=path)
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:              # a TOML integer beyond any float
+        raise ModelError(f"expected a magnitude <= {MAX_ABS:g}, got an integer of {len(str(v))} digits",
+                         file=file, path=path) from None
     if math.isnan(v):
         raise ModelError("expected a number, got NaN", file=file, path=path)
+    if math.isfinite(v) and abs(v) > MAX_ABS:
+        raise ModelError(f"expected a magnitude <= {MAX_ABS:g} (SI units), got {v:g}", file=file, path=path)
     return v
 
 

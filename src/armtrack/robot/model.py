@@ -33,7 +33,11 @@ from armtrack.errors import ModelError
 JointType = Literal["revolute", "prismatic"]
 Convention = Literal["dh", "mdh"]
 
-__all__ = ["Link", "Robot", "ClosedFormDynamics"]
+__all__ = ["Link", "Robot", "ClosedFormDynamics", "MAX_ABS"]
+
+#: Largest magnitude of a finite model number (m, rad, kg, kg m^2, N m, ...): finite but
+#: absurd values (1e308) would overflow kinematics and dynamics.  Limits may still be inf.
+MAX_ABS = 1e9
 
 
 def _frozen(a, shape=None, name="array") -> np.ndarray:
@@ -123,6 +127,13 @@ class Link:
                 raise ModelError("expected finite numbers, got NaN or inf", path=f)
         if np.any(np.isnan(self.qlim)):
             raise ModelError("expected numbers, got NaN", path="qlim")
+        for f in ("a", "alpha", "d", "theta", "offset", "mass", "motor_inertia", "viscous", "coulomb", "com",
+                  "inertia", "qlim", "vlim", "alim", "tlim"):
+            v = np.asarray(getattr(self, f))
+            if np.any(np.isfinite(v) & (np.abs(v) > MAX_ABS)):
+                inf = " or inf" if f in ("qlim", "vlim", "alim", "tlim") else ""
+                raise ModelError(f"expected a magnitude <= {MAX_ABS:g} (SI units){inf}, got {np.abs(v).max():g}",
+                                 path=f)
         if not self.qlim[0] < self.qlim[1]:
             raise ModelError(
                 f"lower limit {self.qlim[0]:g} is not below upper limit {self.qlim[1]:g}", path="qlim")
@@ -219,6 +230,8 @@ class Robot:
             T = _frozen(getattr(self, f), (4, 4), f)
             if not np.all(np.isfinite(T)):
                 raise ModelError("expected finite numbers", path=f)
+            if np.abs(T).max() > MAX_ABS:
+                raise ModelError(f"expected a magnitude <= {MAX_ABS:g} m, got {np.abs(T).max():g}", path=f)
             R = T[:3, :3]
             if (not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or abs(np.linalg.det(R) - 1) > 1e-9
                     or not np.allclose(T[3], [0, 0, 0, 1])):
@@ -227,6 +240,8 @@ class Robot:
         g = _frozen(self.gravity, (3,), "gravity")
         if not np.all(np.isfinite(g)):
             raise ModelError("expected finite numbers", path="gravity")
+        if np.abs(g).max() > MAX_ABS:
+            raise ModelError(f"expected a magnitude <= {MAX_ABS:g} m/s^2, got {np.abs(g).max():g}", path="gravity")
         object.__setattr__(self, "gravity", g)
         # Cached parameter arrays, shape (n,), used by the batched kernels.
         arr = {

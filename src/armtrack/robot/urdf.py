@@ -50,13 +50,42 @@ from pathlib import Path
 
 import numpy as np
 
-from armtrack.errors import ModelError
-from armtrack.robot.model import Link, Robot
+from armtrack.errors import InputError, ModelError
+from armtrack.robot.model import MAX_ABS, Link, Robot
 
 __all__ = ["load_urdf", "urdf_link_poses"]
 
 _MOVABLE = ("revolute", "continuous", "prismatic")
 _TOL = 1e-9
+
+
+def _float(v, file: str, path: str, inf_ok: bool = False):
+    """A number of the URDF (yourdfpy leaves some as strings): finite (or inf where allowed), |x| <= MAX_ABS."""
+    if v is None:
+        return None
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ModelError(f"expected a number, got {str(v)[:40]!r}", file=file, path=path) from None
+    if np.isnan(x) or (np.isinf(x) and not inf_ok):
+        raise ModelError(f"expected a finite number, got {x}", file=file, path=path)
+    if np.isfinite(x) and abs(x) > MAX_ABS:
+        raise ModelError(f"expected a magnitude <= {MAX_ABS:g} (SI units), got {x:g}", file=file, path=path)
+    return x
+
+
+def _check_array(a, shape, file: str, path: str) -> None:
+    try:
+        arr = np.asarray(a, float)
+    except (TypeError, ValueError):
+        raise ModelError("expected numbers", file=file, path=path) from None
+    if arr.shape != shape:
+        raise ModelError(f"expected shape {shape}, got {arr.shape}", file=file, path=path)
+    if not np.all(np.isfinite(arr)):
+        raise ModelError("expected finite numbers", file=file, path=path)
+    if np.abs(arr).max() > MAX_ABS:
+        raise ModelError(f"expected a magnitude <= {MAX_ABS:g} (SI units), got {np.abs(arr).max():g}", file=file,
+                         path=path)
 
 
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -93,10 +122,15 @@ def _inv(T: np.ndarray) -> np.ndarray:
 
 def _load(path: Path):
     import yourdfpy
-    if not path.exists():
+    from armtrack.fileio import path_kind
+    try:
+        kind = path_kind(path)          # a name the OS refuses (too long, NUL) is an InputError
+    except InputError as e:
+        raise ModelError(e.detail, file=str(path)) from None
+    if kind is None:
         raise ModelError("file not found", file=str(path))
-    if path.is_dir():
-        raise ModelError("expected a URDF file, got a directory", file=str(path))
+    if kind != "file":
+        raise ModelError("expected a URDF file, got a directory or a special file", file=str(path))
     # yourdfpy logs (then retries) on XML syntax errors; we report one ModelError instead.
     log = logging.getLogger("yourdfpy")
     level = log.level
@@ -124,6 +158,14 @@ class _Tree:
             if ln.name in self.links:
                 raise ModelError("duplicate link name", file=file, path=f"link[{ln.name}]")
             self.links[ln.name] = ln
+            inl = ln.inertial
+            if inl is not None:
+                where = f"link[{ln.name}].inertial"
+                _float(inl.mass, file, f"{where}.mass")
+                if inl.origin is not None:
+                    _check_array(inl.origin, (4, 4), file, f"{where}.origin")
+                if inl.inertia is not None:
+                    _check_array(inl.inertia, (3, 3), file, f"{where}.inertia")
         self.parent_joint = {}
         self.children = {name: [] for name in self.links}
         names = set()
@@ -146,11 +188,18 @@ class _Tree:
                 if j.mimic is not None:
                     raise ModelError("mimic joints are not supported", file=file, path=where)
                 ax = np.asarray(j.axis if j.axis is not None else [1, 0, 0], float)
-                if ax.shape != (3,) or not np.all(np.isfinite(ax)) or np.linalg.norm(ax) < 1e-12:
+                if (ax.shape != (3,) or not np.all(np.isfinite(ax)) or np.abs(ax).max() > MAX_ABS
+                        or np.linalg.norm(ax) < 1e-12):
                     raise ModelError(f"expected a non-zero finite axis, got {ax}", file=file,
                                      path=f"{where}.axis")
-            if j.origin is not None and not np.all(np.isfinite(j.origin)):
-                raise ModelError("expected finite numbers", file=file, path=f"{where}.origin")
+            if j.origin is not None:
+                _check_array(j.origin, (4, 4), file, f"{where}.origin")
+            if j.limit is not None:
+                for k in ("lower", "upper", "effort", "velocity"):
+                    _float(getattr(j.limit, k, None), file, f"{where}.limit.{k}", inf_ok=True)
+            if j.dynamics is not None:
+                for k in ("damping", "friction"):
+                    _float(getattr(j.dynamics, k, None), file, f"{where}.dynamics.{k}")
             self.parent_joint[j.child] = j
             self.children[j.parent].append(j)
         roots = [n for n in self.links if n not in self.parent_joint]
@@ -395,11 +444,11 @@ def load_urdf(path, base_link: str | None = None, tip_link: str | None = None) -
                 raise ModelError("a revolute or prismatic joint needs <limit lower upper>",
                                  file=file, path=f"{where}.limit")
             qlim = [float(lim.lower), float(lim.upper)]
-        vel = float(lim.velocity) if lim is not None and lim.velocity else np.inf
-        eff = float(lim.effort) if lim is not None and lim.effort else np.inf
+        vel = (_float(lim.velocity, file, f"{where}.limit.velocity", inf_ok=True) if lim is not None else 0) or np.inf
+        eff = (_float(lim.effort, file, f"{where}.limit.effort", inf_ok=True) if lim is not None else 0) or np.inf
         dyn = j.dynamics
-        visc = float(dyn.damping) if dyn is not None and dyn.damping else 0.0
-        coul = float(dyn.friction) if dyn is not None and dyn.friction else 0.0
+        visc = (_float(dyn.damping, file, f"{where}.dynamics.damping") if dyn is not None else 0) or 0.0
+        coul = (_float(dyn.friction, file, f"{where}.dynamics.friction") if dyn is not None else 0) or 0.0
         # Inertials of every URDF link in body i, in DH frame i at zero configuration.
         Fi_inv = _inv(F[i])
         items = []

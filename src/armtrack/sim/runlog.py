@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -130,32 +132,108 @@ class RunLog:
     def locate(path) -> Path:
         """The folder holding the log: ``path`` itself, or ``path/run`` (the folder
         ``armtrack run --out PATH`` wrote).  A clear :class:`InputError` otherwise."""
+        from armtrack.fileio import path_kind
+
         p = Path(path)
-        for d in (p, p / "run"):
-            if (d / NPZ).is_file() and (d / JSON).is_file():
-                return d
-        if not p.exists():
+        kind = path_kind(p)        # a path the OS refuses (too long, NUL, ...) is an InputError
+        if kind is None:
             raise InputError("no such folder (expected a run folder written by 'armtrack run')", file=str(p))
-        if not p.is_dir():
+        if kind != "dir":
             raise InputError("expected a run folder written by 'armtrack run', not a file", file=str(p))
-        missing = [f for f in (NPZ, JSON) if not (p / f).is_file()]
+        for d in (p, p / "run"):
+            if path_kind(d / NPZ) == "file" and path_kind(d / JSON) == "file":
+                return d
+        missing = [f for f in (NPZ, JSON) if path_kind(p / f) != "file"]
         raise InputError(f"missing run log file ({', '.join(missing)}); expected a run folder written by "
                          f"'armtrack run' (holding run/{NPZ}) or its run/ log folder", file=str(p))
 
     @classmethod
     def load(cls, run_dir) -> "RunLog":
-        """Load a saved log from ``run_dir`` (or ``run_dir/run``, see :meth:`locate`)."""
+        """Load a saved log from ``run_dir`` (or ``run_dir/run``, see :meth:`locate`).
+
+        Every way the two files can be damaged -- not JSON, a wrong format,
+        not a NumPy archive, pickled (object) arrays, missing arrays, arrays of
+        the wrong type or shape -- is an :class:`InputError` naming the file
+        and the array.
+        """
         run_dir = cls.locate(run_dir)
+        jf, nf = run_dir / JSON, run_dir / NPZ
         try:
-            doc = json.loads((run_dir / JSON).read_text("utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise InputError(f"invalid JSON: {e}", file=str(run_dir / JSON)) from None
+            doc = json.loads(jf.read_text("utf-8"))
+        except ValueError as e:      # JSONDecodeError, UnicodeDecodeError, an integer of > 4300 digits
+            raise InputError(f"invalid JSON: {e}", file=str(jf)) from None
+        except RecursionError:
+            raise InputError("invalid JSON: arrays or objects nested too deeply", file=str(jf)) from None
+        except OSError as e:
+            raise InputError(f"cannot read: {e.strerror}", file=str(jf)) from None
+        if not isinstance(doc, dict):
+            raise InputError("expected a JSON object with 'format' and 'meta'", file=str(jf))
         if doc.get("format") != "armtrack.runlog/1":
-            raise InputError(f"expected format 'armtrack.runlog/1', got {doc.get('format')!r}",
-                             file=str(run_dir / JSON), path="format")
-        with np.load(run_dir / NPZ, allow_pickle=False) as z:
-            arrs = {k: z[k] for k in z.files}
-        kw = {k: arrs.pop(k, None) for k in _ARRAYS}
-        ref = {k[4:]: v for k, v in arrs.items() if k.startswith("ref.")}
-        extra = {k[6:]: v for k, v in arrs.items() if k.startswith("extra.")}
-        return cls(**kw, ref=ref, extra=extra, meta=doc["meta"])
+            fmt = doc.get("format")
+            raise InputError(f"expected format 'armtrack.runlog/1', got {str(fmt)[:80]!r}", file=str(jf),
+                             path="format")
+        if not isinstance(doc.get("meta"), dict):
+            raise InputError("expected an object of run metadata", file=str(jf), path="meta")
+        try:
+            with np.load(nf, allow_pickle=False) as z:
+                arrs = {k: z[k] for k in z.files}
+        except ValueError as e:
+            if "pickle" in str(e) or "Object arrays" in str(e):
+                raise InputError("holds pickled (object) arrays, which are never loaded; expected the numeric "
+                                 "arrays written by 'armtrack run'", file=str(nf)) from None
+            raise InputError(f"not a valid NumPy archive ({e})", file=str(nf)) from None
+        except (OSError, EOFError, zipfile.BadZipFile, KeyError, zlib.error) as e:
+            # A truncated or corrupted archive (zipfile / numpy raise these).
+            raise InputError(f"not a valid NumPy archive (.npz) ({type(e).__name__}: {e})", file=str(nf)) from None
+        kw = _checked_arrays(arrs, str(nf))
+        return cls(**kw, meta=doc["meta"])
+
+
+def _checked_arrays(arrs: dict, file: str) -> dict:
+    """The constructor arguments of a loaded log, its arrays checked against the documented shapes."""
+    def numeric(k, a):
+        if not isinstance(a, np.ndarray) or not (np.issubdtype(a.dtype, np.floating)
+                                                 or np.issubdtype(a.dtype, np.integer) or a.dtype == bool):
+            raise InputError(f"expected an array of real numbers, got dtype {getattr(a, 'dtype', type(a))}",
+                             file=file, path=k)
+        return a.astype(float) if not np.issubdtype(a.dtype, np.floating) else a
+
+    for k in ("t", "q", "qd", "qdd", "tau"):
+        if k not in arrs:
+            raise InputError("missing array (expected t, q, qd, qdd and tau)", file=file, path=k)
+    t = numeric("t", arrs.pop("t"))
+    if t.ndim != 1 or len(t) == 0:
+        raise InputError(f"expected a non-empty array of times (T,), got shape {t.shape}", file=file, path="t")
+    if not np.all(np.isfinite(t)):
+        raise InputError("expected finite times", file=file, path="t")
+    T = len(t)
+    q = numeric("q", arrs.pop("q"))
+    if q.ndim != 3 or q.shape[0] != T or 0 in q.shape:
+        raise InputError(f"expected shape (T, B, n) with T = {T} samples, got {q.shape}", file=file, path="q")
+    B, n = q.shape[1:]
+    kw = {"t": t, "q": q}
+    for k in ("qd", "qdd", "tau", "error", "tool_pos", "tool_rpy"):
+        if k not in arrs:
+            kw[k] = None
+            continue
+        a = numeric(k, arrs.pop(k))
+        want = (T, B, 3) if k.startswith("tool_") else (T, B, n)
+        if a.shape != want:
+            raise InputError(f"expected shape {want} (like q), got {a.shape}", file=file, path=k)
+        kw[k] = a
+    ref, extra = {}, {}
+    for k, a in arrs.items():
+        if k.startswith("ref.") and len(k) > 4:
+            dest, name = ref, k[4:]
+        elif k.startswith("extra.") and len(k) > 6:
+            dest, name = extra, k[6:]
+        else:
+            raise InputError("unknown array (expected t, q, qd, qdd, tau, error, tool_pos, tool_rpy, ref.* "
+                             "and extra.*)", file=file, path=k)
+        a = numeric(k, a)
+        if a.ndim < 2 or a.shape[:2] != (T, B) or (dest is ref and a.shape != (T, B, n)):
+            want = f"({T}, {B}, {n})" if dest is ref else f"({T}, {B}, ...)"
+            raise InputError(f"expected shape {want}, got {a.shape}", file=file, path=k)
+        dest[name] = a
+    kw["ref"], kw["extra"] = ref, extra
+    return kw

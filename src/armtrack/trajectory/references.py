@@ -270,6 +270,12 @@ class Cosine(_Reference):
 # ---------------------------------------------------------------- splines
 
 
+#: Smallest step between knot (or sample) times, s.
+MIN_KNOT_STEP = 1e-9
+#: Largest magnitude of a value in a reference CSV file (s, m, rad): as scenario files.
+MAX_ABS = 1e9
+
+
 def _knots(times, values, min_knots=2):
     t = np.asarray(times, dtype=float)
     y = np.asarray(values, dtype=float)
@@ -281,6 +287,12 @@ def _knots(times, values, min_knots=2):
     if bad.size:
         i = int(bad[0]) + 1
         raise InputError(f"knot times must be strictly increasing (times[{i}] = {float(t[i])!r} <= times[{i - 1}] = {float(t[i - 1])!r})")
+    bad = np.flatnonzero(np.diff(t) < MIN_KNOT_STEP)
+    if bad.size:
+        # Knots closer than this make the spline's derivatives overflow (~ 1 / h^3).
+        i = int(bad[0]) + 1
+        raise InputError(f"knot times must be at least {MIN_KNOT_STEP:g} s apart (times[{i}] - times[{i - 1}] = "
+                         f"{float(t[i] - t[i - 1]):g} s)")
     if y.ndim == 1:
         y = y[:, None]
     if y.ndim != 2 or y.shape[0] != t.shape[0]:
@@ -509,9 +521,11 @@ def load_csv(path, interpolation: str = "cubic") -> CsvReference:
     """
     p = Path(path)
     f = str(path)
-    if not p.exists():
+    from ..fileio import path_kind
+    kind = path_kind(p)                 # a name the OS refuses (too long, NUL) is an InputError
+    if kind is None:
         raise InputError("file not found", file=f)
-    if p.is_dir():
+    if kind != "file":
         raise InputError("expected a CSV file, got a directory", file=f)
     try:
         text = p.read_bytes().decode("utf-8-sig")
@@ -547,6 +561,9 @@ def load_csv(path, interpolation: str = "cubic") -> CsvReference:
                 raise InputError(f"expected a number in column {j + 1} ({name}), got {x!r}", file=f, path=f"line {lineno}")
             if not math.isfinite(v):
                 raise InputError(f"column {j + 1} ({name}) is {x!r}; NaN and inf are not allowed", file=f, path=f"line {lineno}")
+            if abs(v) > MAX_ABS:
+                raise InputError(f"column {j + 1} ({name}) is {x!r}; expected a magnitude <= {MAX_ABS:g}", file=f,
+                                 path=f"line {lineno}")
             data[i, j] = v
     if data.shape[0] < 2:
         raise InputError("need at least 2 samples to interpolate a reference", file=f)
@@ -559,5 +576,10 @@ def load_csv(path, interpolation: str = "cubic") -> CsvReference:
             file=f,
             path=f"line {rows[i][0]}",
         )
+    bad = np.flatnonzero(dt < MIN_KNOT_STEP)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise InputError(f"samples must be at least {MIN_KNOT_STEP:g} s apart, but t = {float(data[i, 0])!r} follows "
+                         f"t = {float(data[i - 1, 0])!r}", file=f, path=f"line {rows[i][0]}")
     cols = tuple(header[1:]) if header is not None else ()
     return CsvReference(data[:, 0], data[:, 1:], interpolation, cols, f)

@@ -77,6 +77,13 @@ __all__ = ["Solid", "LinkGeometry", "CheckConfig", "PaintConfig", "Cell", "load_
 
 SHAPES = ("cylinder", "pipe", "box", "sphere", "capsule", "mesh")
 
+#: Largest magnitude of a number without a bound of its own (m, m^3/s, ...): finite but
+#: absurd values (1e308) would overflow the collision and paint arithmetic.
+MAX_ABS = 1e9
+#: Smallest size of a solid, a link capsule, the spray standoff (m): thinner solids have no
+#: numerically sound convex hull.
+MIN_LEN = 1e-6
+
 
 def _ro(a) -> np.ndarray:
     a = np.array(a, dtype=float)
@@ -304,7 +311,11 @@ class _V:
     def num(self, v, path, *, pos=False, nonneg=False, lo=None, hi=None):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise self.err(path, f"expected a number, got {_tname(v)}")
-        v = float(v)
+        try:
+            v = float(v)
+        except OverflowError:          # a TOML integer beyond any float
+            raise self.err(path, f"expected a magnitude <= {MAX_ABS:g}, got an integer of {len(str(v))} digits") \
+                from None
         if not np.isfinite(v):
             raise self.err(path, f"expected a finite number, got {v}")
         if pos and v <= 0:
@@ -315,6 +326,8 @@ class _V:
             raise self.err(path, f"expected a number >= {lo:g}, got {v:g}")
         if hi is not None and v > hi:
             raise self.err(path, f"expected a number <= {hi:g}, got {v:g}")
+        if hi is None and abs(v) > MAX_ABS:
+            raise self.err(path, f"expected a magnitude <= {MAX_ABS:g} (SI units), got {v:g}")
         return v
 
     def vec(self, v, k, path, **kw):
@@ -389,34 +402,41 @@ def _solid(V: _V, d, path, role, base_dir) -> Solid:
             raise V.err(f"{path}.{k}", f"missing key (a {shape} needs {', '.join(sorted(_SHAPE_KEYS[shape]))})")
     kw = {}
     if shape in ("cylinder", "pipe", "capsule", "sphere"):
-        kw["radius"] = V.num(d["radius"], f"{path}.radius", pos=True)
+        kw["radius"] = V.num(d["radius"], f"{path}.radius", pos=True, lo=MIN_LEN)
     if shape in ("cylinder", "pipe"):
-        kw["length"] = V.num(d["length"], f"{path}.length", pos=True)
+        kw["length"] = V.num(d["length"], f"{path}.length", pos=True, lo=MIN_LEN)
     if shape == "capsule":
         kw["length"] = V.num(d["length"], f"{path}.length", nonneg=True)
+        if 0 < kw["length"] < MIN_LEN:
+            raise V.err(f"{path}.length", f"expected 0 or a length >= {MIN_LEN:g} m, got {kw['length']:g}")
     if shape == "pipe":
-        ri = V.num(d["inner_radius"], f"{path}.inner_radius", pos=True)
+        ri = V.num(d["inner_radius"], f"{path}.inner_radius", pos=True, lo=MIN_LEN)
         if ri >= kw["radius"]:
             raise V.err(f"{path}.inner_radius",
                         f"expected an inner radius below the outer radius {kw['radius']:g}, got {ri:g}")
         kw["inner_radius"] = ri
     if shape == "box":
-        kw["size"] = _ro(V.vec(d["size"], 3, f"{path}.size", pos=True))
+        kw["size"] = _ro(V.vec(d["size"], 3, f"{path}.size", pos=True, lo=MIN_LEN))
     if shape == "mesh":
         fname = V.string(d["file"], f"{path}.file")
         scale = d.get("scale", 1.0)
-        scale = V.vec(scale, 3, f"{path}.scale", pos=True) if isinstance(scale, list) else \
-            np.full(3, V.num(scale, f"{path}.scale", pos=True))
+        scale = V.vec(scale, 3, f"{path}.scale", pos=True, lo=1e-9) if isinstance(scale, list) else \
+            np.full(3, V.num(scale, f"{path}.scale", pos=True, lo=1e-9))
         kw["convex"] = V.boolean(d.get("convex", False), f"{path}.convex")
         p = Path(fname)
         if not p.is_absolute():
             p = Path(base_dir) / p
-        kw["vertices"], kw["faces"] = _load_mesh(V, p, f"{path}.file", scale)
+        kw["vertices"], kw["faces"] = _load_mesh(V, p, f"{path}.file", scale, kw["convex"])
     return Solid(name=name, shape=shape, pose=_ro(pose), role=role, **kw)
 
 
-def _load_mesh(V: _V, p: Path, path, scale):
-    if not p.is_file():
+def _load_mesh(V: _V, p: Path, path, scale, convex=False):
+    from armtrack.fileio import path_kind
+    try:
+        kind = path_kind(p)
+    except InputError as e:
+        raise V.err(path, e.detail) from None
+    if kind != "file":
         raise V.err(path, f"mesh file not found: {p}")
     if p.suffix.lower() not in (".stl", ".obj", ".ply", ".off", ".glb", ".gltf"):
         raise V.err(path, f"expected an STL, OBJ, PLY, OFF or glTF mesh, got {p.name!r}")
@@ -427,9 +447,17 @@ def _load_mesh(V: _V, p: Path, path, scale):
         raise V.err(path, f"cannot read mesh {p.name!r}: {e}") from None
     if not hasattr(m, "faces") or len(m.faces) == 0:
         raise V.err(path, f"mesh {p.name!r} has no triangles")
-    v = np.asarray(m.vertices, float) * scale
+    with np.errstate(over="ignore", invalid="ignore"):   # overflow shows as inf, refused below
+        v = np.asarray(m.vertices, float) * scale
     if not np.all(np.isfinite(v)):
         raise V.err(path, f"mesh {p.name!r} has non-finite vertices")
+    if np.abs(v).max() > MAX_ABS:
+        raise V.err(path, f"mesh {p.name!r} (scaled) has coordinates beyond {MAX_ABS:g} m")
+    if convex:
+        c = v - v.mean(axis=0)
+        if len(v) < 4 or np.linalg.matrix_rank(c, tol=1e-9 * max(np.abs(c).max(), 1e-300)) < 3:
+            raise V.err(path, f"mesh {p.name!r} is flat (no volume), so it has no convex hull; "
+                              "give convex = false")
     return _ro(v), np.asarray(m.faces, np.int64)
 
 
@@ -498,11 +526,11 @@ def _links(V: _V, d, n, base_dir) -> LinkGeometry:
         if isinstance(v, list):
             if n is not None and len(v) != n:
                 raise V.err("robot.link_radius", f"expected {n} radii (one per link), got {len(v)}")
-            lr = _ro(V.vec(v, len(v), "robot.link_radius", pos=True))
+            lr = _ro(V.vec(v, len(v), "robot.link_radius", pos=True, lo=MIN_LEN))
         else:
-            lr = V.num(v, "robot.link_radius", pos=True)
+            lr = V.num(v, "robot.link_radius", pos=True, lo=MIN_LEN)
             lr = _ro(np.full(n, lr)) if n is not None else _ro([lr])
-    tr = V.num(d["tool_radius"], "robot.tool_radius", pos=True) if "tool_radius" in d else None
+    tr = V.num(d["tool_radius"], "robot.tool_radius", pos=True, lo=MIN_LEN) if "tool_radius" in d else None
     ac = d.get("allowed_contacts", [])
     if not isinstance(ac, list):
         raise V.err("robot.allowed_contacts", f"expected a list of [name, name] pairs, got {_tname(ac)}")
@@ -585,13 +613,13 @@ def _paint(V: _V, d) -> PaintConfig:
     kw = {}
     for k in ("flow_rate", "standoff", "beta", "max_step"):
         if k in d:
-            kw[k] = V.num(d[k], f"paint.{k}", pos=True)
+            kw[k] = V.num(d[k], f"paint.{k}", pos=True, lo=MIN_LEN if k in ("standoff", "max_step") else None)
     if "half_angle" in d and "half_angle_deg" in d:
         raise V.err("paint.half_angle_deg", "give either half_angle (rad) or half_angle_deg, not both")
     if "half_angle" in d:
-        kw["half_angle"] = V.num(d["half_angle"], "paint.half_angle", pos=True, hi=np.radians(80))
+        kw["half_angle"] = V.num(d["half_angle"], "paint.half_angle", lo=np.radians(0.1), hi=np.radians(80))
     if "half_angle_deg" in d:
-        kw["half_angle"] = np.radians(V.num(d["half_angle_deg"], "paint.half_angle_deg", pos=True, hi=80))
+        kw["half_angle"] = np.radians(V.num(d["half_angle_deg"], "paint.half_angle_deg", lo=0.1, hi=80))
     if "surface" in d:
         kw["surface"] = V.string(d["surface"], "paint.surface", ("outer", "inner"))
     if "grid" in d:

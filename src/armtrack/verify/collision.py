@@ -93,9 +93,14 @@ def pipe_mesh(r_in: float, r_out: float, length: float, sections: int = 128):
 
 def _convex(points: np.ndarray):
     """coal.Convex hull of a small point set (hull facets from SciPy's Qhull)."""
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull, QhullError
     coal = _coal()
-    h = ConvexHull(points)
+    try:
+        h = ConvexHull(points)
+    except QhullError:
+        # Nearly flat parts (a thin pipe sector far from the axis) defeat Qhull's precision
+        # checks; joggling the input still gives a valid (simplicial) hull of the same points.
+        h = ConvexHull(points, qhull_options="QJ")
     pts = coal.StdVec_Vec3s()
     for p in points:
         pts.append(np.asarray(p, float))

@@ -192,7 +192,7 @@ def _run_model(tp: Path) -> str:
 
 def run_verify(trajectory, model, cell=None, out=None, *, episode=0, branch=None, paint=True):
     """Load inputs, verify, write the outputs.  Returns (Verification, doc, out_dir)."""
-    from armtrack.fileio import atomic_write_text
+    from armtrack.fileio import atomic_write_text, path_kind
     from armtrack.robot.io import get_model
     from armtrack.verify.cell import load_cell
     from armtrack.verify.checks import verify
@@ -203,7 +203,7 @@ def run_verify(trajectory, model, cell=None, out=None, *, episode=0, branch=None
         model = _run_model(tp)
     robot = get_model(model)
     cellobj = load_cell(cell, n_joints=robot.n) if cell else None
-    if tp.is_dir():
+    if path_kind(tp) == "dir":          # a name the OS refuses (too long, NUL) is an InputError
         traj = from_runlog(tp, episode)
         if traj.q.shape[1] != robot.n:
             raise InputError(f"the run has {traj.q.shape[1]} joints but {robot.name} has {robot.n}",

@@ -307,8 +307,8 @@ def paint_trajectory(robot: Robot, t, q, workpiece: Solid, cfg: PaintConfig,
     # Travel of the nozzle per interval, counting the swing of the spray axis at the standoff.
     dp = np.linalg.norm(np.diff(N0[:, :3, 3], axis=0), axis=1)
     da = np.linalg.norm(np.diff(N0[:, :3, 2], axis=0), axis=1) * cfg.standoff
-    m = np.maximum(1, np.ceil((dp + da) / max_step)).astype(int)
-    m = np.minimum(m, 10_000)
+    # (Clipped before the cast: a tiny max_step must not overflow the integer conversion.)
+    m = np.clip(np.ceil((dp + da) / max_step), 1, 10_000).astype(int)
     # Midpoints of m_i equal sub-steps of each interval, in joint space.
     idx = np.repeat(np.arange(len(m)), m)
     frac = (np.concatenate([np.arange(k) for k in m]) + 0.5) / np.repeat(m, m)

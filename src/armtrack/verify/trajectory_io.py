@@ -77,6 +77,11 @@ class JointTrajectory:
 MAX_ABS = 1e6
 
 
+#: Smallest step between samples (s): velocities and accelerations are finite differences, and
+#: steps of 1e-300 s would overflow them.
+MIN_DT = 1e-6
+
+
 def _check_times(t, file):
     if len(t) < 2:
         raise InputError(f"expected at least 2 samples, got {len(t)}", file=file)
@@ -84,6 +89,10 @@ def _check_times(t, file):
     if np.any(dt <= 0):
         i = int(np.flatnonzero(dt <= 0)[0])
         raise InputError(f"expected strictly increasing times, but t[{i + 1}] = {t[i + 1]:g} follows "
+                         f"t[{i}] = {t[i]:g}", file=file, path=f"row {i + 2}")
+    if np.any(dt < MIN_DT):
+        i = int(np.flatnonzero(dt < MIN_DT)[0])
+        raise InputError(f"expected samples at least {MIN_DT:g} s apart, but t[{i + 1}] = {t[i + 1]:g} follows "
                          f"t[{i}] = {t[i]:g}", file=file, path=f"row {i + 2}")
 
 
