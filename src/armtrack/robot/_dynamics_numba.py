@@ -33,8 +33,15 @@ first run in a fresh environment spends some 10-20 s of CPU compiling.
 
 These are the one set of compiled rigid-body kernels: the simulator's fused
 closed loop (:mod:`armtrack.sim._numba`) calls ``_phys_fd``, ``_phys_rnea`` and
-``_phys_gravity`` directly on rows of :func:`pack_params`.  (Numba's cache does
-not see edits here from the callers' caches; see that module.)
+``_phys_gravity`` directly on rows of :func:`pack_params`.  Two scalar helpers
+hold physics that other kernels share: :func:`_dh_frame` (the DH / MDH link
+frame update, also used by the regressor kernel of
+:mod:`armtrack.robot.regressor` and the FK / Jacobian kernels of
+:mod:`armtrack.robot._kin_numba`) and :func:`_joint_motion` (one joint's step
+of the velocity / acceleration recursion, also used by the regressor); both
+are inlined (``inline="always"``) into their callers.  (Numba's cache does not
+see edits here from the callers' caches; those modules end with
+``_numba_cache.guard``.)
 """
 
 from __future__ import annotations
@@ -58,6 +65,111 @@ _KIND_LIU = 1
 # ---------------------------------------------------------------------------
 # Physical chains
 # ---------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _dh_frame(mdh, prismatic, qi, a, ca, sa, d, theta, off,
+              R00, R01, R02, R10, R11, R12, R20, R21, R22, px, py, pz):
+    """One link of the DH / MDH forward kinematics, on scalars.
+
+    From the world rotation ``R`` (row-major ``R00 .. R22``) and origin ``p`` of
+    frame ``i - 1`` and the joint value ``qi`` of link ``i`` (``a``, ``cos alpha``,
+    ``sin alpha``, ``d``, ``theta``, ``offset`` as in the flat layout; ``mdh``
+    true for modified DH), returns the 18 scalars
+
+        R00, R01, R02, R10, R11, R12, R20, R21, R22, px, py, pz, zx, zy, zz, ox, oy, oz
+
+    the rotation and origin of frame ``i``, and the world axis ``z`` of joint
+    ``i`` with the point ``o`` on it (``z_{i-1}``, ``p_{i-1}`` for DH).  The one
+    copy of this update: the dynamics (:func:`_bodies`), the regressor kernel
+    and the kinematics kernels (``_kin_numba``) call it.
+    """
+    if prismatic:
+        th = theta
+        d = qi + off
+    else:
+        th = qi + off
+    ct, st = np.cos(th), np.sin(th)
+    if not mdh:
+        # Axis z_{i-1} through p_{i-1}.
+        zx, zy, zz = R02, R12, R22
+        ox, oy, oz = px, py, pz
+        u0x = ct * R00 + st * R01
+        u0y = ct * R10 + st * R11
+        u0z = ct * R20 + st * R21
+        u1x = ct * R01 - st * R00
+        u1y = ct * R11 - st * R10
+        u1z = ct * R21 - st * R20
+        n0x, n0y, n0z = u0x, u0y, u0z
+        n1x = ca * u1x + sa * R02
+        n1y = ca * u1y + sa * R12
+        n1z = ca * u1z + sa * R22
+        n2x = ca * R02 - sa * u1x
+        n2y = ca * R12 - sa * u1y
+        n2z = ca * R22 - sa * u1z
+        px = px + d * R02 + a * u0x
+        py = py + d * R12 + a * u0y
+        pz = pz + d * R22 + a * u0z
+    else:
+        v1x = ca * R01 + sa * R02
+        v1y = ca * R11 + sa * R12
+        v1z = ca * R21 + sa * R22
+        v2x = ca * R02 - sa * R01
+        v2y = ca * R12 - sa * R11
+        v2z = ca * R22 - sa * R21
+        ox = px + a * R00
+        oy = py + a * R10
+        oz = pz + a * R20
+        zx, zy, zz = v2x, v2y, v2z
+        n0x = ct * R00 + st * v1x
+        n0y = ct * R10 + st * v1y
+        n0z = ct * R20 + st * v1z
+        n1x = ct * v1x - st * R00
+        n1y = ct * v1y - st * R10
+        n1z = ct * v1z - st * R20
+        n2x, n2y, n2z = v2x, v2y, v2z
+        px = ox + d * v2x
+        py = oy + d * v2y
+        pz = oz + d * v2z
+    return (n0x, n1x, n2x, n0y, n1y, n2y, n0z, n1z, n2z, px, py, pz, zx, zy, zz, ox, oy, oz)
+
+
+@njit(cache=True, inline="always")
+def _joint_motion(prismatic, zx, zy, zz, sx, sy, sz, qd, qdd,
+                  wx, wy, wz, vx, vy, vz, awx, awy, awz, avx, avy, avz):
+    """One joint's step of the forward recursion of spatial velocity and acceleration, on scalars.
+
+    World frame, about the world origin: ``w``, ``v`` the angular velocity and
+    the velocity of the body point at the origin, ``aw``, ``av`` their
+    derivatives (``av`` starts at ``-g``).  The joint moves along the axis
+    ``z``; ``s = o x z`` (``o`` a point on the axis) enters for a revolute
+    joint only.  Returns the 12 updated scalars
+
+        wx, wy, wz, vx, vy, vz, awx, awy, awz, avx, avy, avz
+
+    The one copy of this step: :func:`_rnea_core` and the regressor kernel call it.
+    """
+    if not prismatic:
+        a1x, a1y, a1z = zx * qd, zy * qd, zz * qd
+        b1x, b1y, b1z = sx * qd, sy * qd, sz * qd
+        awx = awx + (zx * qdd + (wy * a1z - wz * a1y))
+        awy = awy + (zy * qdd + (wz * a1x - wx * a1z))
+        awz = awz + (zz * qdd + (wx * a1y - wy * a1x))
+        avx = avx + (sx * qdd + (wy * b1z - wz * b1y) + (vy * a1z - vz * a1y))
+        avy = avy + (sy * qdd + (wz * b1x - wx * b1z) + (vz * a1x - vx * a1z))
+        avz = avz + (sz * qdd + (wx * b1y - wy * b1x) + (vx * a1y - vy * a1x))
+        wx = wx + a1x
+        wy = wy + a1y
+        wz = wz + a1z
+    else:
+        b1x, b1y, b1z = zx * qd, zy * qd, zz * qd
+        avx = avx + (zx * qdd + (wy * b1z - wz * b1y))
+        avy = avy + (zy * qdd + (wz * b1x - wx * b1z))
+        avz = avz + (zz * qdd + (wx * b1y - wy * b1x))
+    vx = vx + b1x
+    vy = vy + b1y
+    vz = vz + b1z
+    return wx, wy, wz, vx, vy, vz, awx, awy, awz, avx, avy, avz
+
+
 @njit(cache=True)
 def _bodies(P, n, mdh, q, Z, OZ, H, MS, IB, need_I):
     """World joint axes Z, o x z (OZ), first moments H, masses MS, inertias IB about the world origin."""
@@ -67,57 +179,11 @@ def _bodies(P, n, mdh, q, Z, OZ, H, MS, IB, need_I):
     px, py, pz = P[9], P[10], P[11]
     for i in range(n):
         o = _HDR + _STRIDE * i
-        a, ca, sa, d, theta, off, pr = P[o], P[o + 1], P[o + 2], P[o + 3], P[o + 4], P[o + 5], P[o + 6]
-        if pr > 0.5:
-            th = theta
-            d = q[i] + off
-        else:
-            th = q[i] + off
-        ct, st = np.cos(th), np.sin(th)
-        if mdh == 0:
-            # Axis z_{i-1} through p_{i-1}.
-            zx, zy, zz = R02, R12, R22
-            ox, oy, oz = px, py, pz
-            u0x = ct * R00 + st * R01
-            u0y = ct * R10 + st * R11
-            u0z = ct * R20 + st * R21
-            u1x = ct * R01 - st * R00
-            u1y = ct * R11 - st * R10
-            u1z = ct * R21 - st * R20
-            n0x, n0y, n0z = u0x, u0y, u0z
-            n1x = ca * u1x + sa * R02
-            n1y = ca * u1y + sa * R12
-            n1z = ca * u1z + sa * R22
-            n2x = ca * R02 - sa * u1x
-            n2y = ca * R12 - sa * u1y
-            n2z = ca * R22 - sa * u1z
-            px = px + d * R02 + a * u0x
-            py = py + d * R12 + a * u0y
-            pz = pz + d * R22 + a * u0z
-        else:
-            v1x = ca * R01 + sa * R02
-            v1y = ca * R11 + sa * R12
-            v1z = ca * R21 + sa * R22
-            v2x = ca * R02 - sa * R01
-            v2y = ca * R12 - sa * R11
-            v2z = ca * R22 - sa * R21
-            ox = px + a * R00
-            oy = py + a * R10
-            oz = pz + a * R20
-            zx, zy, zz = v2x, v2y, v2z
-            n0x = ct * R00 + st * v1x
-            n0y = ct * R10 + st * v1y
-            n0z = ct * R20 + st * v1z
-            n1x = ct * v1x - st * R00
-            n1y = ct * v1y - st * R10
-            n1z = ct * v1z - st * R20
-            n2x, n2y, n2z = v2x, v2y, v2z
-            px = ox + d * v2x
-            py = oy + d * v2y
-            pz = oz + d * v2z
-        R00, R10, R20 = n0x, n0y, n0z
-        R01, R11, R21 = n1x, n1y, n1z
-        R02, R12, R22 = n2x, n2y, n2z
+        pr = P[o + 6]
+        (R00, R01, R02, R10, R11, R12, R20, R21, R22, px, py, pz,
+         zx, zy, zz, ox, oy, oz) = _dh_frame(mdh, pr > 0.5, q[i], P[o], P[o + 1], P[o + 2], P[o + 3],
+                                             P[o + 4], P[o + 5], R00, R01, R02, R10, R11, R12,
+                                             R20, R21, R22, px, py, pz)
         Z[i, 0], Z[i, 1], Z[i, 2] = zx, zy, zz
         if pr > 0.5:
             OZ[i, 0] = 0.0
@@ -171,32 +237,10 @@ def _rnea_core(P, n, Z, OZ, H, MS, IB, qd, qdd, gx, gy, gz, tau, FN, FF):
     avx, avy, avz = -gx, -gy, -gz
     for i in range(n):
         pr = P[_HDR + _STRIDE * i + 6] > 0.5
-        zx, zy, zz = Z[i, 0], Z[i, 1], Z[i, 2]
-        qdi, qddi = qd[i], qdd[i]
-        if not pr:
-            sx, sy, sz = OZ[i, 0], OZ[i, 1], OZ[i, 2]
-            a1x, a1y, a1z = zx * qdi, zy * qdi, zz * qdi
-            b1x, b1y, b1z = sx * qdi, sy * qdi, sz * qdi
-            awx += zx * qddi + (wy * a1z - wz * a1y)
-            awy += zy * qddi + (wz * a1x - wx * a1z)
-            awz += zz * qddi + (wx * a1y - wy * a1x)
-            avx += sx * qddi + (wy * b1z - wz * b1y) + (vy * a1z - vz * a1y)
-            avy += sy * qddi + (wz * b1x - wx * b1z) + (vz * a1x - vx * a1z)
-            avz += sz * qddi + (wx * b1y - wy * b1x) + (vx * a1y - vy * a1x)
-            wx += a1x
-            wy += a1y
-            wz += a1z
-            vx += b1x
-            vy += b1y
-            vz += b1z
-        else:
-            b1x, b1y, b1z = zx * qdi, zy * qdi, zz * qdi
-            avx += zx * qddi + (wy * b1z - wz * b1y)
-            avy += zy * qddi + (wz * b1x - wx * b1z)
-            avz += zz * qddi + (wx * b1y - wy * b1x)
-            vx += b1x
-            vy += b1y
-            vz += b1z
+        (wx, wy, wz, vx, vy, vz,
+         awx, awy, awz, avx, avy, avz) = _joint_motion(pr, Z[i, 0], Z[i, 1], Z[i, 2], OZ[i, 0], OZ[i, 1],
+                                                       OZ[i, 2], qd[i], qdd[i], wx, wy, wz, vx, vy, vz,
+                                                       awx, awy, awz, avx, avy, avz)
         m = MS[i]
         hx, hy, hz = H[i, 0], H[i, 1], H[i, 2]
         # I a

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from armtrack.robot._dynamics_numba import _chol_solve
+from armtrack.robot._dynamics_numba import _chol_solve, _dh_frame
 
 __all__ = ["robot_arrays", "fk_jac_batch", "ik_lm_batch"]
 
@@ -36,45 +36,21 @@ def _fk_jac_one(a, alpha, d, theta, offset, prism, mdh, base, tool, q, T, J, wan
 def _fk_jac_work(a, alpha, d, theta, offset, prism, mdh, base, tool, q, T, J, want_j, R, p, zs, os, Rn):
     """FK + Jacobian of one configuration with caller-owned work buffers
     R (3, 3), p (3,), zs (n, 3), os (n, 3), Rn (3, 3): no allocation, for
-    kernels that call it in a tight loop."""
+    kernels that call it in a tight loop.  The link frames come from
+    ``_dynamics_numba._dh_frame`` (the one copy of the DH / MDH update); Rn is
+    no longer used (kept so that callers need not change)."""
     n = a.shape[0]
-    for i in range(3):
-        p[i] = base[i, 3]
-        for j in range(3):
-            R[i, j] = base[i, j]
+    R00, R01, R02, px = base[0, 0], base[0, 1], base[0, 2], base[0, 3]
+    R10, R11, R12, py = base[1, 0], base[1, 1], base[1, 2], base[1, 3]
+    R20, R21, R22, pz = base[2, 0], base[2, 1], base[2, 2], base[2, 3]
     for k in range(n):
-        if prism[k]:
-            th = theta[k]
-            dk = q[k] + offset[k]
-        else:
-            th = q[k] + offset[k]
-            dk = d[k]
-        ct, st = np.cos(th), np.sin(th)
-        ca, sa = np.cos(alpha[k]), np.sin(alpha[k])
-        if not mdh:
-            for i in range(3):
-                zs[k, i] = R[i, 2]
-                os[k, i] = p[i]
-                u0 = ct * R[i, 0] + st * R[i, 1]
-                u1 = ct * R[i, 1] - st * R[i, 0]
-                Rn[i, 0] = u0
-                Rn[i, 1] = ca * u1 + sa * R[i, 2]
-                Rn[i, 2] = ca * R[i, 2] - sa * u1
-                p[i] = p[i] + dk * R[i, 2] + a[k] * u0
-        else:
-            for i in range(3):
-                v1 = ca * R[i, 1] + sa * R[i, 2]
-                v2 = ca * R[i, 2] - sa * R[i, 1]
-                pa = p[i] + a[k] * R[i, 0]
-                zs[k, i] = v2
-                os[k, i] = pa
-                Rn[i, 0] = ct * R[i, 0] + st * v1
-                Rn[i, 1] = ct * v1 - st * R[i, 0]
-                Rn[i, 2] = v2
-                p[i] = pa + dk * v2
-        for i in range(3):
-            for j in range(3):
-                R[i, j] = Rn[i, j]
+        (R00, R01, R02, R10, R11, R12, R20, R21, R22, px, py, pz,
+         zs[k, 0], zs[k, 1], zs[k, 2], os[k, 0], os[k, 1], os[k, 2]) = _dh_frame(
+            mdh, prism[k], q[k], a[k], np.cos(alpha[k]), np.sin(alpha[k]), d[k], theta[k], offset[k],
+            R00, R01, R02, R10, R11, R12, R20, R21, R22, px, py, pz)
+    R[0, 0], R[0, 1], R[0, 2], p[0] = R00, R01, R02, px
+    R[1, 0], R[1, 1], R[1, 2], p[1] = R10, R11, R12, py
+    R[2, 0], R[2, 1], R[2, 2], p[2] = R20, R21, R22, pz
     # Tool.
     for i in range(3):
         acc = p[i]
@@ -284,7 +260,7 @@ def ik_lm_batch(a, alpha, d, theta, offset, prism, mdh, base, tool, Td, q0, star
         it_out[b] = it
 
 
-# The kernels above call _dynamics_numba._chol_solve: recompile when that file changes.
+# The kernels above call _dynamics_numba._chol_solve and _dh_frame: recompile when that file changes.
 from armtrack import _numba_cache  # noqa: E402
 from armtrack.robot import _dynamics_numba as _dep_dyn  # noqa: E402
 

@@ -67,6 +67,7 @@ import numpy as np
 from numba import njit, prange
 
 from armtrack.errors import InputError
+from armtrack.robot._dynamics_numba import _dh_frame, _joint_motion
 from armtrack.robot.dynamics import Inertials, inertials_of
 from armtrack.robot.kinematics import _chain
 from armtrack.robot.model import Robot
@@ -310,57 +311,12 @@ def _reg_one(G, n, mdh, q, qd, qdd, fric, eps, RS, PS, ZS, OS, A, out):
     px, py, pz = G[9], G[10], G[11]
     for i in range(n):
         o = _HDR + _STRIDE * i
-        a, ca, sa, d, theta, off, pr = G[o], G[o + 1], G[o + 2], G[o + 3], G[o + 4], G[o + 5], G[o + 6]
-        if pr > 0.5:
-            th = theta
-            d = q[i] + off
-        else:
-            th = q[i] + off
-        ct, st = np.cos(th), np.sin(th)
-        if mdh == 0:
-            ZS[i, 0], ZS[i, 1], ZS[i, 2] = R02, R12, R22
-            OS[i, 0], OS[i, 1], OS[i, 2] = px, py, pz
-            u0x = ct * R00 + st * R01
-            u0y = ct * R10 + st * R11
-            u0z = ct * R20 + st * R21
-            u1x = ct * R01 - st * R00
-            u1y = ct * R11 - st * R10
-            u1z = ct * R21 - st * R20
-            n0x, n0y, n0z = u0x, u0y, u0z
-            n1x = ca * u1x + sa * R02
-            n1y = ca * u1y + sa * R12
-            n1z = ca * u1z + sa * R22
-            n2x = ca * R02 - sa * u1x
-            n2y = ca * R12 - sa * u1y
-            n2z = ca * R22 - sa * u1z
-            px = px + d * R02 + a * u0x
-            py = py + d * R12 + a * u0y
-            pz = pz + d * R22 + a * u0z
-        else:
-            v1x = ca * R01 + sa * R02
-            v1y = ca * R11 + sa * R12
-            v1z = ca * R21 + sa * R22
-            v2x = ca * R02 - sa * R01
-            v2y = ca * R12 - sa * R11
-            v2z = ca * R22 - sa * R21
-            ox = px + a * R00
-            oy = py + a * R10
-            oz = pz + a * R20
-            ZS[i, 0], ZS[i, 1], ZS[i, 2] = v2x, v2y, v2z
-            OS[i, 0], OS[i, 1], OS[i, 2] = ox, oy, oz
-            n0x = ct * R00 + st * v1x
-            n0y = ct * R10 + st * v1y
-            n0z = ct * R20 + st * v1z
-            n1x = ct * v1x - st * R00
-            n1y = ct * v1y - st * R10
-            n1z = ct * v1z - st * R20
-            n2x, n2y, n2z = v2x, v2y, v2z
-            px = ox + d * v2x
-            py = oy + d * v2y
-            pz = oz + d * v2z
-        R00, R10, R20 = n0x, n0y, n0z
-        R01, R11, R21 = n1x, n1y, n1z
-        R02, R12, R22 = n2x, n2y, n2z
+        (R00, R01, R02, R10, R11, R12, R20, R21, R22, px, py, pz,
+         zx, zy, zz, ox, oy, oz) = _dh_frame(mdh, G[o + 6] > 0.5, q[i], G[o], G[o + 1], G[o + 2], G[o + 3],
+                                             G[o + 4], G[o + 5], R00, R01, R02, R10, R11, R12,
+                                             R20, R21, R22, px, py, pz)
+        ZS[i, 0], ZS[i, 1], ZS[i, 2] = zx, zy, zz
+        OS[i, 0], OS[i, 1], OS[i, 2] = ox, oy, oz
         RS[i, 0, 0], RS[i, 0, 1], RS[i, 0, 2] = R00, R01, R02
         RS[i, 1, 0], RS[i, 1, 1], RS[i, 1, 2] = R10, R11, R12
         RS[i, 2, 0], RS[i, 2, 1], RS[i, 2, 2] = R20, R21, R22
@@ -376,34 +332,13 @@ def _reg_one(G, n, mdh, q, qd, qdd, fric, eps, RS, PS, ZS, OS, A, out):
     for i in range(n):
         pr = G[_HDR + _STRIDE * i + 6] > 0.5
         zx, zy, zz = ZS[i, 0], ZS[i, 1], ZS[i, 2]
-        qdi, qddi = qd[i], qdd[i]
-        if not pr:
-            ox, oy, oz = OS[i, 0], OS[i, 1], OS[i, 2]
-            sx = oy * zz - oz * zy
-            sy = oz * zx - ox * zz
-            sz = ox * zy - oy * zx
-            a1x, a1y, a1z = zx * qdi, zy * qdi, zz * qdi
-            b1x, b1y, b1z = sx * qdi, sy * qdi, sz * qdi
-            awx += zx * qddi + (wy * a1z - wz * a1y)
-            awy += zy * qddi + (wz * a1x - wx * a1z)
-            awz += zz * qddi + (wx * a1y - wy * a1x)
-            avx += sx * qddi + (wy * b1z - wz * b1y) + (vy * a1z - vz * a1y)
-            avy += sy * qddi + (wz * b1x - wx * b1z) + (vz * a1x - vx * a1z)
-            avz += sz * qddi + (wx * b1y - wy * b1x) + (vx * a1y - vy * a1x)
-            wx += a1x
-            wy += a1y
-            wz += a1z
-            vx += b1x
-            vy += b1y
-            vz += b1z
-        else:
-            b1x, b1y, b1z = zx * qdi, zy * qdi, zz * qdi
-            avx += zx * qddi + (wy * b1z - wz * b1y)
-            avy += zy * qddi + (wz * b1x - wx * b1z)
-            avz += zz * qddi + (wx * b1y - wy * b1x)
-            vx += b1x
-            vy += b1y
-            vz += b1z
+        ox, oy, oz = OS[i, 0], OS[i, 1], OS[i, 2]
+        sx = oy * zz - oz * zy          # o x z (used for a revolute joint only)
+        sy = oz * zx - ox * zz
+        sz = ox * zy - oy * zx
+        (wx, wy, wz, vx, vy, vz,
+         awx, awy, awz, avx, avy, avz) = _joint_motion(pr, zx, zy, zz, sx, sy, sz, qd[i], qdd[i],
+                                                       wx, wy, wz, vx, vy, vz, awx, awy, awz, avx, avy, avz)
         px, py, pz = PS[i, 0], PS[i, 1], PS[i, 2]
         # velocity of the frame origin, and its classical acceleration (minus g)
         vpx = vx + (wy * pz - wz * py)
@@ -608,3 +543,10 @@ def regressor(robot: Robot, q, qd, qdd, friction: bool = True, smooth_eps: float
     else:
         Y = _regressor_numba(robot, q2, qd2, qdd2, fm, eps, parallel)
     return Y.reshape(batch + Y.shape[1:])
+
+
+# The kernels above call robot/_dynamics_numba's: recompile when that file changes.
+from armtrack import _numba_cache  # noqa: E402
+from armtrack.robot import _dynamics_numba as _dep_dyn  # noqa: E402
+
+_numba_cache.guard(globals(), _dep_dyn)
