@@ -251,6 +251,21 @@ def _write_mutated(f: Path, d) -> str | None:
     return text
 
 
+def _load_mutated(data, doc, paths, f, load, refused=None):
+    """Draw one mutation of ``doc``, write it to ``f`` and load it: the loaded object, or None
+    when the mutation could not be written or was refused (the refusal checked by ``_check_error``)."""
+    text = _write_mutated(f, _draw_mutation(data, doc, paths))
+    if text is None:
+        return None
+    try:
+        return load(f)
+    except InputError as e:
+        if refused:
+            STATS[refused] += 1
+        _check_error(e, f, text, toml=True)
+        return None
+
+
 # ------------------------------------------------------------------ scenarios
 def _run_briefly(spec):
     """Simulate a validated scenario for a few control steps; only ArmtrackErrors may end it."""
@@ -326,16 +341,9 @@ def test_augmented_scenarios_are_valid(work, name):
 def test_fuzzed_scenarios(work, name, data):
     from armtrack.experiments.scenario import load_scenario_dict
 
-    d = _draw_mutation(data, SCENARIO_DOCS[name], SCENARIO_PATHS[name])
-    f = work / f"fuzz_{name}"
-    text = _write_mutated(f, d)
-    if text is None:
-        return
-    try:
-        spec = load_scenario_dict(f)
-    except InputError as e:
-        STATS[f"scenario {name}: refused"] += 1
-        _check_error(e, f, text, toml=True)
+    spec = _load_mutated(data, SCENARIO_DOCS[name], SCENARIO_PATHS[name], work / f"fuzz_{name}",
+                         load_scenario_dict, refused=f"scenario {name}: refused")
+    if spec is None:
         return
     STATS[f"scenario {name}: " + _run_briefly(spec)] += 1
 
@@ -423,15 +431,8 @@ SWEEP_PATHS = {n: list(_doc_paths(d)) for n, d in SWEEP_DOCS.items()}
 def test_fuzzed_shipped_sweeps(work, name, data):
     from armtrack.experiments.sweep import expand, load_sweep
 
-    d = _draw_mutation(data, SWEEP_DOCS[name], SWEEP_PATHS[name])
-    f = work / f"fuzz_{name}"
-    text = _write_mutated(f, d)
-    if text is None:
-        return
-    try:
-        spec = load_sweep(f)
-    except InputError as e:
-        _check_error(e, f, text, toml=True)
+    spec = _load_mutated(data, SWEEP_DOCS[name], SWEEP_PATHS[name], work / f"fuzz_{name}", load_sweep)
+    if spec is None:
         return
     assert expand(spec)
 
@@ -517,15 +518,9 @@ def test_fuzzed_shipped_cells_load_and_verify(work, name, data):
     from armtrack.verify.checks import verify
     from armtrack.verify.trajectory_io import JointTrajectory
 
-    d = _draw_mutation(data, SHIPPED[name], CELL_FILE_PATHS[name])
-    f = work / f"fuzz_{name}"
-    text = _write_mutated(f, d)
-    if text is None:
-        return
-    try:
-        cell = load_cell(f, n_joints=3)
-    except InputError as e:
-        _check_error(e, f, text, toml=True)
+    cell = _load_mutated(data, SHIPPED[name], CELL_FILE_PATHS[name], work / f"fuzz_{name}",
+                         lambda f: load_cell(f, n_joints=3))
+    if cell is None:
         return
     paint = cell.paint is not None and cell.paint.grid[0] * cell.paint.grid[1] <= 240 * 80
     try:
@@ -595,15 +590,9 @@ def _exercise_model(robot):
 def test_fuzzed_zoo_models(tmp_path_factory, name, data):
     from armtrack.robot.io import get_model
 
-    d = _draw_mutation(data, ZOO_DOCS[name], ZOO_PATHS[name])
-    f = tmp_path_factory.getbasetemp() / f"fuzz_model_{name}"
-    text = _write_mutated(f, d)
-    if text is None:
-        return
-    try:
-        robot = get_model(str(f))
-    except InputError as e:
-        _check_error(e, f, text, toml=True)
+    robot = _load_mutated(data, ZOO_DOCS[name], ZOO_PATHS[name],
+                          tmp_path_factory.getbasetemp() / f"fuzz_model_{name}", lambda f: get_model(str(f)))
+    if robot is None:
         return
     _exercise_model(robot)
 
