@@ -21,7 +21,7 @@ import armtrack
 SRC = Path(armtrack.__file__).resolve().parent
 
 #: Modules anyone may import; they import only each other (and the package root).
-FOUNDATION = {"armtrack", "errors", "fileio", "_linalg", "_optional", "_numba_cache"}
+FOUNDATION = {"armtrack", "errors", "fileio", "_linalg", "_optional", "_numba_cache", "_fused"}
 
 #: Rank of each top-level layer (subpackage or module) of armtrack.
 RANK = {

@@ -27,9 +27,14 @@ W = np.array([1.0, 0.8, 1.2, 1.5, 1.1, 0.9])
 FIELDS = ("q", "qd", "qdd", "tau")
 
 #: Families expected on the fused loop.  If one drops out (a new Params field
-#: the kernel does not implement), implement the field in armtrack.sim._numba
-#: or take the family out of this set knowingly.
-EXPECTED_FUSED = {"pd", "computed_torque"}
+#: its compiled law does not implement), implement the field in the law or
+#: take the family out of this set knowingly.
+EXPECTED_FUSED = {"pd", "computed_torque", "pid", "sliding_mode", "adaptive_robust", "adrc"}
+
+#: Perturbed values for fields whose generic perturbation (x 1.5 + 1) has no
+#: effect in this 30 ms run: an infinite or never-reached limit, a None default.
+PERTURB = {("pid", "i_limit"): 1e-5, ("adaptive_robust", "rho_max"): 1e-4,
+           ("adaptive_robust", "rho0"): 3.0, ("adrc", "b0"): 0.5}
 
 #: Values for Params fields without a default.
 REQUIRED = {("ilc_feedforward", "u"): np.zeros((10, 1, 6))}
@@ -84,7 +89,9 @@ def test_every_params_field_is_fused_or_the_family_refuses_fast(puma, name):
     for k in FIELDS:
         np.testing.assert_allclose(getattr(fused, k), getattr(ref, k), rtol=0, atol=1e-9)
     for f in dataclasses.fields(base):
-        p = dataclasses.replace(base, **{f.name: _perturbed(getattr(base, f.name))})
+        value = PERTURB.get((name, f.name), None)
+        value = _perturbed(getattr(base, f.name)) if value is None else value
+        p = dataclasses.replace(base, **{f.name: value})
         a, b = _run(puma, family, p, True), _run(puma, family, p, False)
         assert a.meta["fast"] and not b.meta["fast"]
         for k in FIELDS:
@@ -100,11 +107,13 @@ class _PDiParams(PDParams):
 
 
 class _PDi(PD):
-    """PD plus a field the fused kernel does not implement (re-declares the fused fields)."""
+    """PD plus a field the fused law does not implement (re-declares the fused fields)."""
 
     Params = _PDiParams
-    FUSED_KERNEL = "pd"
+    FUSED_LAW = PD.FUSED_LAW
     FUSED_FIELDS = PD.FUSED_FIELDS
+    FUSED_REFERENCE = PD.FUSED_REFERENCE
+    fused_setup = PD.__dict__["fused_setup"]
 
 
 class _PDInherited(PD):
@@ -124,7 +133,9 @@ def test_new_params_field_is_never_dropped(puma):
 def test_declared_fields_are_what_the_kernel_reads():
     for name in registered_controllers():
         family = get_controller(name)
-        kernel = family.__dict__.get("FUSED_KERNEL")
-        if kernel is not None:
-            assert family.__dict__["FUSED_FIELDS"] == _numba.KERNELS[kernel], name
-            assert _numba.fused_kernel(family, _params(name, family)) == (kernel, None)
+        law = family.__dict__.get("FUSED_LAW")
+        if law is not None:
+            assert _numba.fused_law(family, _params(name, family)) == (law, None), name
+            soa = family.__dict__.get("FUSED_SOA")
+            if soa is not None:                   # the SIMD kernel reads exactly these fields
+                assert family.__dict__["FUSED_FIELDS"] == _numba.SOA_KERNELS[soa], name

@@ -33,7 +33,7 @@ from armtrack.errors import InputError
 
 __all__ = [
     "Reference", "Measurement", "Controller", "ControllerShell", "CommandType",
-    "register", "get_controller", "registered_controllers", "as_gain",
+    "register", "get_controller", "registered_controllers", "as_gain", "gain_rows",
 ]
 
 CommandType = Literal["torque", "position", "velocity"]
@@ -107,25 +107,52 @@ def as_gain(value, B: int, n: int, name: str = "gain") -> np.ndarray:
     return out
 
 
+def gain_rows(params, names, B: int, n: int, scalars=()) -> np.ndarray:
+    """Per-episode rows of a compiled law's parameters (``G`` of :mod:`armtrack._fused`).
+
+    Parameters
+    ----------
+    params : Params dataclass
+    names : sequence of str
+        Gain fields, each broadcast by :func:`as_gain` to (B, n), in order.
+    scalars : sequence of float
+        Values appended to every row (limits, flags as 0.0 / 1.0).
+
+    Returns
+    -------
+    (B, len(names) n + len(scalars)) float64 ndarray
+    """
+    cols = [as_gain(getattr(params, nm), B, n, nm) for nm in names]
+    cols.append(np.broadcast_to(np.asarray(scalars, dtype=float), (B, len(scalars))))
+    return np.ascontiguousarray(np.concatenate(cols, axis=1))
+
+
 class Controller:
     """Base of every controller family.  Subclasses set ``command_type`` and
     ``Params`` and implement the two static methods below.
 
     A family that the simulator's fused Numba loop (:mod:`armtrack.sim._numba`)
-    can run declares it on its own class (declarations are not inherited: a
-    subclass may change ``step``): ``FUSED_KERNEL`` names the kernel ("pd" or
-    "computed_torque") and ``FUSED_FIELDS`` lists the Params fields that
-    kernel implements.  ``simulate(fast=...)`` uses the fused loop only when
-    every field of the params dataclass is listed, so adding a Params field
-    without implementing it there makes ``fast="auto"`` fall back to the
-    NumPy path (and ``fast=True`` raise) instead of ignoring the field.
+    can run provides its own compiled step, declared on its own class
+    (declarations are not inherited: a subclass may change ``step``):
+    ``FUSED_LAW`` (a Numba function of signature
+    :data:`armtrack._fused.LAW_SIG`), ``FUSED_FIELDS`` (the Params fields
+    that law implements), ``FUSED_REFERENCE`` (the reference fields it reads)
+    and a static ``fused_setup``; the contract is in :mod:`armtrack._fused`.
+    ``simulate(fast=...)`` uses the fused loop only when every field of the
+    params dataclass is listed, so adding a Params field without
+    implementing it in the law makes ``fast="auto"`` fall back to the NumPy
+    path (and ``fast=True`` raise) instead of ignoring the field.
+    ``FUSED_SOA`` optionally names the struct-of-arrays SIMD kernel that
+    also implements the family (PD and computed torque).
     """
 
     command_type: ClassVar[CommandType] = "torque"
     Params: ClassVar[type] = object
     name: ClassVar[str] = ""
-    FUSED_KERNEL: ClassVar[str | None] = None
+    FUSED_LAW: ClassVar[object] = None
     FUSED_FIELDS: ClassVar[frozenset] = frozenset()
+    FUSED_REFERENCE: ClassVar[tuple] = ()
+    FUSED_SOA: ClassVar[str | None] = None
 
     @staticmethod
     def init(params, robot, B: int, rng: np.random.Generator, inertials=None) -> Any:

@@ -11,7 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from armtrack.control.base import Controller, Measurement, Reference, as_gain, register
+from armtrack._fused import FusedSetup
+from armtrack.control import _basic_numba
+from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain_rows, register
 from armtrack.robot import dynamics as _dyn
 
 __all__ = ["PD", "PDParams", "ComputedTorque", "ComputedTorqueParams", "JointControllerState"]
@@ -56,9 +58,16 @@ class PD(Controller):
 
     command_type = "torque"
     Params = PDParams
-    #: The fused loop (armtrack.sim._numba) implements all of PDParams.
-    FUSED_KERNEL = "pd"
+    #: Compiled step for the fused loop (armtrack._fused); implements all of PDParams.
+    FUSED_LAW = _basic_numba.pd_law
     FUSED_FIELDS = frozenset({"Kp", "Kd", "gravity_comp"})
+    FUSED_REFERENCE = ("q_d", "qd_d", "qdd_d")
+    FUSED_SOA = "pd"
+
+    @staticmethod
+    def fused_setup(params: PDParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        g = float(bool(params.gravity_comp))
+        return FusedSetup(gain_rows(params, ("Kp", "Kd"), B, robot.n, (g,)), np.zeros((B, 0)), bool(g))
 
     @staticmethod
     def init(params: PDParams, robot, B: int, rng, inertials=None) -> JointControllerState:
@@ -94,9 +103,16 @@ class ComputedTorque(Controller):
 
     command_type = "torque"
     Params = ComputedTorqueParams
-    #: The fused loop (armtrack.sim._numba) implements all of ComputedTorqueParams.
-    FUSED_KERNEL = "computed_torque"
+    #: Compiled step for the fused loop (armtrack._fused); implements all of ComputedTorqueParams.
+    FUSED_LAW = _basic_numba.computed_torque_law
     FUSED_FIELDS = frozenset({"Kp", "Kd", "friction_comp"})
+    FUSED_REFERENCE = ("q_d", "qd_d", "qdd_d")
+    FUSED_SOA = "computed_torque"
+
+    @staticmethod
+    def fused_setup(params: ComputedTorqueParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        fric = 1.0 if params.friction_comp else 0.0          # the robot kernels' viscous + sign mode
+        return FusedSetup(gain_rows(params, ("Kp", "Kd"), B, robot.n, (fric,)), np.zeros((B, 0)), True)
 
     @staticmethod
     def init(params: ComputedTorqueParams, robot, B: int, rng, inertials=None) -> JointControllerState:

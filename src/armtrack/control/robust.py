@@ -19,7 +19,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from armtrack.control.base import Controller, Measurement, Reference, as_gain, register
+from armtrack._fused import FusedSetup
+from armtrack.control import _robust_numba
+from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain_rows, register
 from armtrack.robot import dynamics as _dyn
 
 __all__ = ["PID", "PIDParams", "SlidingMode", "SlidingModeParams", "ADRC", "ADRCParams",
@@ -71,6 +73,16 @@ class PID(Controller):
 
     command_type = "torque"
     Params = PIDParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of PIDParams.
+    FUSED_LAW = _robust_numba.pid_law
+    FUSED_FIELDS = frozenset({"Kp", "Ki", "Kd", "i_limit", "gravity_comp"})
+    FUSED_REFERENCE = ("q_d", "qd_d", "qdd_d")
+
+    @staticmethod
+    def fused_setup(params: PIDParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        g = float(bool(params.gravity_comp))
+        G = gain_rows(params, ("Kp", "Ki", "Kd"), B, robot.n, (float(params.i_limit), g))
+        return FusedSetup(G, np.zeros((B, robot.n)), bool(g))
 
     @staticmethod
     def init(params: PIDParams, robot, B, rng, inertials=None):
@@ -120,6 +132,15 @@ class SlidingMode(Controller):
 
     command_type = "torque"
     Params = SlidingModeParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of SlidingModeParams.
+    FUSED_LAW = _robust_numba.sliding_mode_law
+    FUSED_FIELDS = frozenset({"Lambda", "KD", "K", "phi"})
+    FUSED_REFERENCE = ("q_d", "qd_d", "qdd_d")
+
+    @staticmethod
+    def fused_setup(params: SlidingModeParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        G = gain_rows(params, ("Lambda", "KD", "K"), B, robot.n, (float(params.phi),))
+        return FusedSetup(G, np.zeros((B, 0)), True)
 
     @staticmethod
     def init(params: SlidingModeParams, robot, B, rng, inertials=None):
@@ -183,6 +204,16 @@ class AdaptiveRobust(Controller):
 
     command_type = "torque"
     Params = AdaptiveRobustParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of AdaptiveRobustParams.
+    FUSED_LAW = _robust_numba.adaptive_robust_law
+    FUSED_FIELDS = frozenset({"Lambda", "KD", "rho0", "gamma", "sigma", "phi", "rho_max"})
+    FUSED_REFERENCE = ("q_d", "qd_d", "qdd_d")
+
+    @staticmethod
+    def fused_setup(params: AdaptiveRobustParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        G = gain_rows(params, ("Lambda", "KD", "gamma"), B, robot.n,
+                      (float(params.sigma), float(params.phi), float(params.rho_max)))
+        return FusedSetup(G, as_gain(params.rho0, B, robot.n, "rho0"), True)
 
     @staticmethod
     def init(params: AdaptiveRobustParams, robot, B, rng, inertials=None):
@@ -231,6 +262,25 @@ class ADRC(Controller):
 
     command_type = "torque"
     Params = ADRCParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of ADRCParams.
+    FUSED_LAW = _robust_numba.adrc_law
+    FUSED_FIELDS = frozenset({"omega_c", "omega_o", "b0"})
+    FUSED_REFERENCE = ("q_d", "qd_d", "qdd_d")
+
+    @staticmethod
+    def fused_setup(params: ADRCParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        # The observer starts at the first measurement (q0, qd0: the fused loop has no
+        # sensor delay) and b0 defaults to 1 / diag M(q0) of the model, as in step().
+        n = robot.n
+        if params.b0 is not None:
+            b0 = as_gain(params.b0, B, n, "b0")
+        else:
+            inr = _dyn.inertials_of(robot) if inertials is None else inertials
+            b0 = 1.0 / np.einsum("bii->bi", _dyn.mass_matrix(robot, q0, inertials=inr))
+        G = np.concatenate([as_gain(params.omega_c, B, n, "omega_c"),
+                            as_gain(params.omega_o, B, n, "omega_o"), b0], axis=1)
+        Z = np.concatenate([q0, qd0, np.zeros((B, 2 * n))], axis=1)
+        return FusedSetup(G, Z, False)
 
     @staticmethod
     def init(params: ADRCParams, robot, B, rng, inertials=None):

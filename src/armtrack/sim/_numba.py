@@ -1,40 +1,44 @@
-"""Fused Numba loop: rigid-body plant + joint computed torque / PD + RK4.
+"""Fused Numba loop: rigid-body plant + a compiled control law + RK4.
 
 The same math as the NumPy path of :func:`armtrack.sim.simulate` (tested
-equal to ~1e-12): per plant step, check divergence, compute the controller
-torque from the true state and the reference, clip to ``±tlim``, evaluate
-forward dynamics (``M qdd = tau - C qd - g - friction``) and take one RK4 step
-with the torque held.  Used only when the configuration has nothing the fused
-loop lacks (single-rate, no delays, no disturbances, no estimator, a
-controller family whose every Params field the loop implements); see
-:func:`why_not` / :func:`can_use`.
+equal to rounding): per plant step, check divergence, compute the
+controller's command from the true state and the reference, clip it to
+``±tlim``, evaluate forward dynamics (``M qdd = tau - C qd - g - friction``)
+and take one RK4 step with the torque held.  Used only when the
+configuration has nothing the fused loop lacks (single-rate, no delays, no
+disturbances, no estimator, a controller family whose every Params field
+its compiled law implements); see :func:`why_not` / :func:`can_use`.
+
+The control law is the family's own: a compiled function declared on the
+family class (``FUSED_LAW``, with ``FUSED_FIELDS``, ``FUSED_REFERENCE`` and
+``fused_setup``; the contract is :mod:`armtrack._fused`).  The loop receives
+it as a function pointer, so it is compiled once for every family and knows
+none of them by name.
 
 Physics: the loop calls the scalar kernels of
 :mod:`armtrack.robot._dynamics_numba` -- the same compiled code behind
 ``armtrack.robot.dynamics`` with ``backend="numba"`` -- over that module's flat
 packing (:func:`~armtrack.robot._dynamics_numba.pack_params`): ``_phys_fd``
 (bias torque by Newton-Euler, composite-rigid-body mass matrix, Cholesky
-solve, friction) for the plant, ``_phys_rnea`` for computed torque and
-``_phys_gravity`` for PD with gravity compensation.  Plant and controller
-each get one packed row per episode when their inertials are batched
-(payload / model mismatch per episode), else one shared row.
+solve, friction) for the plant; the laws call the same kernels over the
+controller's model.  Plant and controller each get one packed row per
+episode when their inertials are batched (payload / model mismatch per
+episode), else one shared row.
 
 Episodes run in parallel (``prange``); each episode's steps are sequential.
-For large batches (``B >= SOA_MIN_B``) :func:`run` uses the struct-of-arrays
-kernel of :mod:`armtrack.sim._numba_soa` instead: the same math with episodes
-in SIMD lanes (its own layout-specific copy of the physics, tested against
-these kernels and the NumPy path).
+For large batches (``B >= SOA_MIN_B``) of a family that also declares
+``FUSED_SOA`` (PD and computed torque), :func:`run` uses the
+struct-of-arrays kernel of :mod:`armtrack.sim._numba_soa` instead: the same
+math with episodes in SIMD lanes (its own layout-specific copy of the
+physics and of those two laws, tested against these kernels and the NumPy
+path).
 
 Numba's on-disk cache does not notice changes to kernels defined in another
 file (numba issue #1833); :func:`armtrack._numba_cache.guard`, called at the
 end of this module, flushes this module's cache when
-:mod:`armtrack.robot._dynamics_numba` changes.
-
-Which controller families run here is declared by the families themselves:
-a class attribute ``FUSED_KERNEL`` ("pd" or "computed_torque") and
-``FUSED_FIELDS``, the Params fields the kernel implements, set on the class
-itself (not inherited).  A family runs fused only if every field of its
-Params is declared, so a new Params field is never silently ignored.
+:mod:`armtrack.robot._dynamics_numba` changes.  The laws are not a
+dependency of this module's machine code (they are called through a
+pointer): each law module guards its own cache.
 """
 
 from __future__ import annotations
@@ -43,18 +47,21 @@ import dataclasses
 
 import numpy as np
 import numba as nb
+from numba import types
 
+from armtrack import _fused
 from armtrack.errors import DivergenceError, InputError
 from armtrack.robot import _dynamics_numba as _dn
-from armtrack.robot._dynamics_numba import _phys_fd, _phys_gravity, _phys_rnea
+from armtrack.robot._dynamics_numba import _phys_fd
 
-__all__ = ["can_use", "why_not", "fused_kernel", "run", "pack_plant", "SOA_MIN_B", "KERNELS"]
+__all__ = ["can_use", "why_not", "fused_law", "run", "pack_plant", "SOA_MIN_B", "SOA_KERNELS"]
 
 _CT, _PD_G, _PD = 0, 1, 2
 
-#: Fused controller kernels and the Params fields each reads (by name, in :func:`run`).
-KERNELS = {"pd": frozenset({"Kp", "Kd", "gravity_comp"}),
-           "computed_torque": frozenset({"Kp", "Kd", "friction_comp"})}
+#: Controller kernels of the struct-of-arrays layout and the Params fields each reads
+#: (by name, in :func:`run`); a family opts in with ``FUSED_SOA``.
+SOA_KERNELS = {"pd": frozenset({"Kp", "Kd", "gravity_comp"}),
+               "computed_torque": frozenset({"Kp", "Kd", "friction_comp"})}
 
 _FRIC_SIGN = 1          # friction mode of the robot kernels: viscous qd + coulomb sign(qd)
 
@@ -105,45 +112,39 @@ def _accel(Pp, n, mdh, q, qd, tau, pfric, W, out):
             out[i] = np.nan
 
 
-@nb.njit(cache=True)
-def _control(ctype, Pc, n, mdh, cfric, q, qd, rq, rqd, rqdd, Kp, Kd, W, v, tau):
-    """Controller torque at the true state (as ``ComputedTorque.step`` / ``PD.step``)."""
-    if ctype == _CT:
-        for i in range(n):
-            v[i] = rqdd[i] + Kd[i] * (rqd[i] - qd[i]) + Kp[i] * (rq[i] - q[i])
-        _phys_rnea(Pc, n, mdh, q, qd, v, cfric, 1.0, W, tau)
-    else:
-        for i in range(n):
-            tau[i] = Kp[i] * (rq[i] - q[i]) + Kd[i] * (rqd[i] - qd[i])
-        if ctype == _PD_G:
-            _phys_gravity(Pc, n, mdh, q, W, v)
-            for i in range(n):
-                tau[i] += v[i]
-
-
 @nb.njit(cache=True, parallel=True)
-def _chunk(k0, nsteps, N, x, mdh, PP, pfric, PC, cfric, ctype, Kp, Kd, tlim,
-           rq, rqd, rqdd, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
+def _chunk(k0, nsteps, N, x, mdh, PP, pfric, PC, law, G, Z, tlim, R, dt, log_every, qd_bound,
+           Lq, Lqd, Lqdd, Ltau, status, nw):
     B = x.shape[0]
     for bb in nb.prange(B):
         # The episode body is a separate function so that no per-episode
         # scratch allocation can be hoisted out of the parallel loop.
-        _episode(np.int64(bb), k0, nsteps, N, x, mdh, PP, pfric, PC, cfric, ctype, Kp, Kd, tlim,
-                 rq, rqd, rqdd, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
+        _episode(np.int64(bb), k0, nsteps, N, x, mdh, PP, pfric, PC, law, G, Z, tlim, R, dt,
+                 log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
+
+
+_F2, _F3 = types.float64[:, ::1], types.float64[:, :, ::1]
+#: Explicit signature of :func:`_chunk`: the law is a first-class function
+#: (``armtrack._fused.LAW_TYPE``), so one compiled, cached loop serves every family.
+_CHUNK_SIG = types.void(types.int64, types.int64, types.int64, _F2, types.int64, _F2, types.int64, _F2,
+                        _fused.LAW_TYPE, _F2, _F2, types.float64[::1], _F3, types.float64, types.int64,
+                        types.float64, _F3, _F3, _F3, _F3, types.int64[::1], types.int64)
 
 
 @nb.njit(cache=True)
-def _episode(b, k0, nsteps, N, x, mdh, PP, pfric, PC, cfric, ctype, Kp, Kd, tlim,
-             rq, rqd, rqdd, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
-    n = Kp.shape[1]
+def _episode(b, k0, nsteps, N, x, mdh, PP, pfric, PC, law, G, Z, tlim, R, dt, log_every, qd_bound,
+             Lq, Lqd, Lqdd, Ltau, status, nw):
+    n = tlim.shape[0]
     if status[b] >= 0:
         return
     Pp = PP[min(b, PP.shape[0] - 1)]            # Bx is 1 or B
     Pc = PC[min(b, PC.shape[0] - 1)]
-    ir = min(b, rq.shape[1] - 1)
-    W = np.empty(nw)                            # robot-kernel workspace (shared by plant and controller)
+    ir = min(b, R.shape[1] - 1)
+    Gb, Zb = G[b], Z[b]
+    W = np.empty(nw)                            # robot-kernel workspace (shared by plant and law)
+    S = np.empty(_fused.SCRATCH_PER_JOINT * n)  # the law's scratch
     q, qd = np.empty(n), np.empty(n)
-    tau, v = np.empty(n), np.empty(n)
+    tau = np.empty(n)
     k1q, k1v = np.empty(n), np.empty(n)
     k2q, k2v = np.empty(n), np.empty(n)
     k3q, k3v = np.empty(n), np.empty(n)
@@ -169,8 +170,10 @@ def _episode(b, k0, nsteps, N, x, mdh, PP, pfric, PC, cfric, ctype, Kp, Kd, tlim
         if vmax > qd_bound:
             status[b] = 2 * k + 1
             break
-        _control(ctype, Pc, n, mdh, cfric, q, qd, rq[s, ir], rqd[s, ir], rqdd[s, ir], Kp[b], Kd[b],
-                 W, v, tau)
+        t = k * dt
+        # Tick length as the NumPy steps compute it (t - t_prev; 0 at the first tick).
+        h = t - (k - 1) * dt if k > 0 else 0.0
+        law(t, h, q, qd, R[s, ir], Gb, Zb, Pc, mdh, W, S, tau)
         for i in range(n):
             if tau[i] > tlim[i]:
                 tau[i] = tlim[i]
@@ -221,6 +224,33 @@ def _episode(b, k0, nsteps, N, x, mdh, PP, pfric, PC, cfric, ctype, Kp, Kd, tlim
         x[b, n + i] = qd[i]
 
 
+_ENTRY = {}
+
+
+def _chunk_entry():
+    """The compiled entry point of ``_chunk`` for :data:`_CHUNK_SIG` (compiled or loaded once).
+
+    Calling the dispatcher with a law would specialise it on that law's
+    dispatcher type (recompiled in every process); the entry point of the
+    explicit signature converts the law to a function pointer instead.
+    """
+    ep = _ENTRY.get("chunk")
+    if ep is None:
+        _chunk.compile(_CHUNK_SIG)
+        ep = _ENTRY["chunk"] = _chunk.overloads[_CHUNK_SIG.args].entry_point
+    return ep
+
+
+def _law_pointer(law):
+    """``law`` compiled for :data:`armtrack._fused.LAW_SIG` (loaded from its cache when warm)."""
+    if not hasattr(law, "compile") or not hasattr(law, "overloads"):
+        raise InputError(f"FUSED_LAW must be a numba.njit function, got {type(law).__name__}",
+                         path="controller")
+    if _fused.LAW_SIG.args not in law.overloads:
+        law.compile(_fused.LAW_SIG)
+    return law
+
+
 # ---------------------------------------------------------------------------
 # Dispatch
 # ---------------------------------------------------------------------------
@@ -229,26 +259,27 @@ def _family_label(family) -> str:
     return f"{family.__name__} ({name!r})" if name else family.__name__
 
 
-def fused_kernel(family, params) -> tuple[str | None, str | None]:
-    """The fused kernel for ``family`` with ``params``, or why there is none.
+def fused_law(family, params) -> tuple[object | None, str | None]:
+    """The compiled law of ``family`` for ``params``, or why there is none.
 
-    A family declares the kernel on its own class (``FUSED_KERNEL``, one of
-    :data:`KERNELS`) together with ``FUSED_FIELDS``, the Params fields that
-    kernel implements; both must be set on the class itself, not inherited
-    (a subclass may change ``step``).  Every field of the params dataclass
-    must be declared, and every declared field must be one the kernel reads.
+    A family declares, on its own class (not inherited: a subclass may
+    change ``step``), ``FUSED_LAW``, ``FUSED_FIELDS``, ``FUSED_REFERENCE`` and
+    ``fused_setup`` (the contract of :mod:`armtrack._fused`).  Every field of
+    the params dataclass must be declared.  A family that also declares
+    ``FUSED_SOA`` (one of :data:`SOA_KERNELS`) must declare exactly the fields
+    that struct-of-arrays kernel reads.
 
     Returns
     -------
-    (kernel, None) or (None, reason)
+    (law, None) or (None, reason)
     """
     label = _family_label(family)
     own = getattr(family, "__dict__", {})
-    kernel, declared = own.get("FUSED_KERNEL"), own.get("FUSED_FIELDS")
-    if kernel is None or declared is None:
-        return None, f"controller family {label} has no fused kernel (no FUSED_KERNEL / FUSED_FIELDS)"
-    if kernel not in KERNELS:
-        return None, f"controller family {label} declares unknown fused kernel {kernel!r}"
+    law, declared = own.get("FUSED_LAW"), own.get("FUSED_FIELDS")
+    if law is None or declared is None:
+        return None, f"controller family {label} has no fused kernel (no FUSED_LAW / FUSED_FIELDS)"
+    if "FUSED_REFERENCE" not in own or "fused_setup" not in own:
+        return None, f"controller family {label} declares FUSED_LAW without FUSED_REFERENCE / fused_setup"
     if not dataclasses.is_dataclass(params) or isinstance(params, type):
         return None, f"controller family {label}: params {type(params).__name__} is not a dataclass instance"
     names = [f.name for f in dataclasses.fields(params)]
@@ -256,14 +287,11 @@ def fused_kernel(family, params) -> tuple[str | None, str | None]:
     if missing:
         return None, (f"controller family {label}: the fused kernel does not implement Params "
                       f"field(s) {', '.join(missing)} (FUSED_FIELDS = {sorted(declared)})")
-    unread = sorted(set(declared) - KERNELS[kernel])
-    if unread:
-        return None, (f"controller family {label} declares FUSED_FIELDS {unread} that the "
-                      f"{kernel!r} kernel does not read")
-    absent = sorted(KERNELS[kernel] - set(names))
-    if absent:
-        return None, f"controller family {label}: params lack field(s) {', '.join(absent)} of the {kernel!r} kernel"
-    return kernel, None
+    soa = own.get("FUSED_SOA")
+    if soa is not None and SOA_KERNELS.get(soa) != frozenset(declared):
+        return None, (f"controller family {label} declares FUSED_SOA {soa!r}, whose kernel reads "
+                      f"{sorted(SOA_KERNELS.get(soa, ()))}, not FUSED_FIELDS {sorted(declared)}")
+    return law, None
 
 
 def _links(robot):
@@ -275,7 +303,7 @@ def why_not(robot, family, params, plant, integrator, estimator, sched, controll
             energy_bound) -> str | None:
     """None when the fused loop implements exactly this configuration, else the reason it does not."""
     from armtrack.sim.plants import RigidBodyPlant
-    _, reason = fused_kernel(family, params)          # first: the message names the family
+    _, reason = fused_law(family, params)             # first: the message names the family
     if reason is not None:
         return reason
     if type(plant) is not RigidBodyPlant:
@@ -329,9 +357,11 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
         Episodes and plant steps; dt (s) the plant step.
     layout : {"auto", "episode", "soa"}
         The kernel: "episode" (one episode per thread, scalar code over the
-        robot kernels), "soa" (episodes innermost, SIMD across episodes, see
-        :mod:`armtrack.sim._numba_soa`) or "auto" ("soa" when ``B >= SOA_MIN_B``).
-        Both compute the same thing to rounding.
+        robot kernels and the family's compiled law), "soa" (episodes
+        innermost, SIMD across episodes, see :mod:`armtrack.sim._numba_soa`;
+        families declaring ``FUSED_SOA`` only) or "auto" ("soa" when the
+        family has it and ``B >= SOA_MIN_B``).  Both compute the same thing
+        to rounding.
 
     Returns
     -------
@@ -340,10 +370,14 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     """
     if layout not in ("auto", "episode", "soa"):
         raise InputError(f"expected layout 'auto', 'episode' or 'soa', got {layout!r}", path="layout")
-    kernel, reason = fused_kernel(family, params)
+    law, reason = fused_law(family, params)
     if reason is not None:
         raise InputError(f"no fused Numba path: {reason}", path="controller")
-    use_soa = layout == "soa" or (layout == "auto" and B >= SOA_MIN_B)
+    soa = family.__dict__.get("FUSED_SOA")
+    if layout == "soa" and soa is None:
+        raise InputError(f"layout 'soa': controller family {_family_label(family)} has no "
+                         f"struct-of-arrays kernel (FUSED_SOA)", path="layout")
+    use_soa = soa is not None and (layout == "soa" or (layout == "auto" and B >= SOA_MIN_B))
     from armtrack.control.base import as_gain
     from armtrack.robot.dynamics import inertials_of
     from armtrack.sim.reference import sample_reference
@@ -352,20 +386,18 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     mdh = int(robot.convention == "mdh")
     PP = pack_plant(robot, plant.inertials, B, "plant.inertials")
     c_robot = robot if controller_robot is None else controller_robot
-    if kernel == "computed_torque":
-        ctype, cfric, need_model = _CT, _FRIC_SIGN if params.friction_comp else 0, True
-    else:
-        ctype, cfric = (_PD_G if params.gravity_comp else _PD), 0
-        need_model = bool(params.gravity_comp)
-    if need_model:
+    setup = family.fused_setup(params, c_robot, B, np.asarray(q0, float), np.asarray(qd0, float),
+                               controller_inertials)
+    if not isinstance(setup, _fused.FusedSetup) or setup.G.shape[0] != B or setup.Z.shape[0] != B:
+        raise InputError(f"{_family_label(family)}.fused_setup must return a FusedSetup with "
+                         f"{B} rows", path="controller")
+    if setup.model:
         # The controller's model: its own inertials (payloads are not told to it).
         c_in = inertials_of(c_robot) if controller_inertials is None else controller_inertials
         PC = pack_plant(c_robot, c_in, B, "controller_inertials")
     else:
         PC = PP
     pfric = _FRIC_SIGN if plant.has_friction else 0
-    Kp = as_gain(params.Kp, B, n, "Kp")
-    Kd = as_gain(params.Kd, B, n, "Kd")
     tlim = plant.tlim if plant.saturate else np.full(n, np.inf)
     tlim = np.ascontiguousarray(np.broadcast_to(tlim, (n,)) if np.ndim(tlim) <= 1 else tlim[0], float)
     T = N // log_every + 1
@@ -373,35 +405,32 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     x = np.ascontiguousarray(np.concatenate([q0, qd0], axis=1))
     status = np.full(B, -1, dtype=np.int64)
     nw = _dn.work_size(n)
+    fields = tuple(family.__dict__["FUSED_REFERENCE"])
     if use_soa:
         from armtrack.sim import _numba_soa
         geo7, base, grav, pin = _numba_soa.from_packed(PP, n)
         cin = pin if PC is PP else _numba_soa.from_packed(PC, n)[3]
         share = all(np.array_equal(a, b) for a, b in zip(pin, cin))
+        Kp, Kd = as_gain(params.Kp, B, n, "Kp"), as_gain(params.Kd, B, n, "Kd")
+        if soa == "computed_torque":
+            ctype, cfric = _CT, bool(params.friction_comp)
+        else:
+            ctype, cfric = (_PD_G if params.gravity_comp else _PD), False
+    else:
+        chunk = _chunk_entry()
+        law = _law_pointer(law)
     CH = 512
     for k0 in range(0, N + 1, CH):
         ns = min(CH, N + 1 - k0)
-        r = sample_reference(reference, (k0 + np.arange(ns)) * dt)
-        if r.q_d is None:
-            raise InputError("this controller needs reference field 'q_d'", path="reference.q_d")
-        fields = [np.asarray(v, float) for v in (r.q_d, r.qd_d, r.qdd_d) if v is not None]
-        Br = max(f.shape[1] if f.ndim == 3 else 1 for f in fields)
-        if Br not in (1, B):
-            raise InputError(f"reference has {Br} episodes, the run {B}", path="reference")
-
-        def full(v):
-            # Exact (ns, Br, n) layout: the kernel indexes without bounds checks.
-            v = np.zeros((ns, Br, n)) if v is None else np.asarray(v, float)
-            v = v.reshape(ns, -1, v.shape[-1]) if v.ndim == 3 else v.reshape(ns, 1, -1)
-            return np.ascontiguousarray(np.broadcast_to(v, (ns, Br, n)))
-        rq, rqd, rqdd = full(r.q_d), full(r.qd_d), full(r.qdd_d)
+        R = _reference_rows(sample_reference(reference, (k0 + np.arange(ns)) * dt), fields, ns, B, n)
         if use_soa:
+            rq, rqd, rqdd = (np.ascontiguousarray(R[:, :, j * n:(j + 1) * n]) for j in range(3))
             _numba_soa.run_blocks(k0, ns, N, x, geo7, mdh, base, grav, pin, plant.has_friction, cin,
-                                  share, bool(cfric), ctype, Kp, Kd, tlim, rq, rqd, rqdd, dt, log_every,
+                                  share, cfric, ctype, Kp, Kd, tlim, rq, rqd, rqdd, dt, log_every,
                                   qd_bound, Lq, Lqd, Lqdd, Ltau, status)
         else:
-            _chunk(k0, ns, N, x, mdh, PP, pfric, PC, cfric, ctype, Kp, Kd, tlim,
-                   rq, rqd, rqdd, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
+            chunk(k0, ns, N, x, mdh, PP, pfric, PC, law, setup.G, setup.Z, tlim, R, dt, log_every,
+                  qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
         if np.any(status >= 0):
             b = int(np.argmax(status >= 0))
             k, kind = divmod(int(status[b]), 2)
@@ -409,6 +438,28 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
             raise DivergenceError(f"{what} in episode {b}", t=k * dt,
                                   state={"episode": b, "q": x[b, :n].copy(), "qd": x[b, n:].copy()})
     return RunLog(t=np.arange(T) * (log_every * dt), q=Lq, qd=Lqd, qdd=Lqdd, tau=Ltau, meta=meta)
+
+
+def _reference_rows(r, fields, ns, B, n) -> np.ndarray:
+    """The reference fields ``fields`` of sample ``r`` packed as (ns, Br, len(fields) n), Br 1 or B.
+
+    The first field is required; a missing later one is zeros (as the NumPy
+    steps default ``qd_d`` and ``qdd_d``).  Exact C layout: the kernel indexes
+    without bounds checks.
+    """
+    vals = [getattr(r, f) for f in fields]
+    if vals[0] is None:
+        raise InputError(f"this controller needs reference field {fields[0]!r}", path=f"reference.{fields[0]}")
+    vals = [None if v is None else np.asarray(v, float) for v in vals]
+    Br = max(v.shape[1] if v.ndim == 3 else 1 for v in vals if v is not None)
+    if Br not in (1, B):
+        raise InputError(f"reference has {Br} episodes, the run {B}", path="reference")
+    R = np.zeros((ns, Br, len(fields) * n))
+    for j, v in enumerate(vals):
+        if v is not None:
+            v = v.reshape(ns, -1, v.shape[-1]) if v.ndim == 3 else v.reshape(ns, 1, -1)
+            R[:, :, j * n:(j + 1) * n] = v
+    return R
 
 
 # The kernels above call robot/_dynamics_numba's: recompile when that file changes.

@@ -205,13 +205,14 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
     fast : "auto", True or False
         Use the fused Numba loop when the configuration allows it
         (rigid plant, RK4, single rate, no delays, disturbances or
-        estimator, and a controller family that declares a fused kernel
-        implementing every field of its Params: ``FUSED_KERNEL`` /
-        ``FUSED_FIELDS``, today joint computed torque and PD); "auto" uses it
+        estimator, and a controller family whose compiled law implements
+        every field of its Params: ``FUSED_LAW`` / ``FUSED_FIELDS``, see
+        :mod:`armtrack._fused`; today pd, computed_torque, pid,
+        sliding_mode, adaptive_robust and adrc); "auto" uses it
         when possible (and ``B <= FAST_AUTO_MAX_B`` if that is set); True
         requires it (InputError naming what is missing, e.g. the family and
         its unimplemented Params fields), False forbids it.  Large B runs
-        episodes in SIMD lanes (:mod:`armtrack.sim._numba_soa`).
+        PD and computed torque in SIMD lanes (:mod:`armtrack.sim._numba_soa`).
     progress : callable(fraction), optional
         Called with the fraction of time steps done, about every 1 % (the
         fused loop reports only its end).
