@@ -41,3 +41,31 @@ def test_a_changed_dependency_is_recompiled_only_with_the_guard(tmp_path, guarde
         # Numba's own behaviour (issue #1833): stale machine code.  If a Numba release fixes
         # this, the guard is no longer needed: this assertion says so.
         assert got == 101, "Numba now invalidates cross-file caches itself; armtrack._numba_cache may go"
+
+
+def test_every_module_calling_kernels_of_another_module_guards_its_cache():
+    """A module with cached kernels that imports jitted functions of another armtrack
+    module must call the guard (else an edit there leaves stale machine code here)."""
+    import ast
+    from pathlib import Path
+
+    import armtrack
+
+    src = Path(armtrack.__file__).parent
+    jitted = {}                                   # module -> names of its jitted functions
+    trees = {}
+    for f in src.rglob("*.py"):
+        mod = ".".join(("armtrack",) + f.relative_to(src).with_suffix("").parts)
+        tree = trees[mod] = (ast.parse(f.read_text()), f)
+        jitted[mod] = {n.name for n in ast.walk(tree[0]) if isinstance(n, ast.FunctionDef)
+                       and any("njit" in ast.unparse(d) or "nb.jit" in ast.unparse(d) for d in n.decorator_list)}
+    missing = []
+    for mod, (tree, f) in trees.items():
+        if not jitted[mod]:
+            continue
+        deps = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
+                and node.module in jitted and node.module != mod
+                and any(a.name in jitted[node.module] for a in node.names)}
+        if deps and "_numba_cache.guard(globals()" not in f.read_text():
+            missing.append(f"{mod} (calls kernels of {', '.join(sorted(deps))})")
+    assert not missing, "modules without the cache guard: " + "; ".join(missing)

@@ -16,7 +16,8 @@ inherited: a subclass may change ``step``):
     h      time since the previous tick (s); 0.0 at the first tick (as the
            NumPy ``step`` sees ``state.t is None``)
     q, qd  (n,) measured joint positions and velocities
-    r      (nr,) the reference at t, packed as ``FUSED_REFERENCE`` says
+    r      (nr,) the reference at t, packed as ``FUSED_REFERENCE`` (or
+           ``fused_reference``) says
     G      (ng,) the episode's constant parameters (gains, flags), packed by
            ``fused_setup``
     Z      (nz,) the episode's controller state, updated in place
@@ -40,6 +41,12 @@ inherited: a subclass may change ``step``):
     Names of :class:`armtrack.control.base.Reference` fields packed, in
     order, into ``r`` (each ``n`` wide); the first is required, missing
     later ones are zeros (as the NumPy steps default ``qd_d``, ``qdd_d``).
+
+``fused_reference(params, r, ts, B, n) -> (ns, B', nr)`` (optional)
+    Packs the sampled :class:`~armtrack.control.base.Reference` ``r`` at
+    times ``ts`` itself, instead of ``FUSED_REFERENCE``'s joint fields: the
+    task-space laws take ``[p_d, v_d, a_d]`` from ``x_d`` / ``xd_d`` /
+    ``xdd_d``, the ILC player adds its table row.
 
 ``fused_setup(params, robot, B, q0, qd0, inertials) -> FusedSetup``
     A static method run once in Python: the (B, ng) parameters, the (B, nz)
@@ -70,7 +77,7 @@ LAW_SIG = types.void(types.float64, types.float64, _V, _V, _V, _V, _V, _V, types
 LAW_TYPE = types.FunctionType(LAW_SIG)
 
 #: Scratch floats per joint given to a law (``S``).
-SCRATCH_PER_JOINT = 8
+SCRATCH_PER_JOINT = 16
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,6 +14,8 @@ import pytest
 
 from armtrack.control.base import get_controller, registered_controllers
 from armtrack.control.basic import PD, PDParams
+from armtrack.control.task_pd import TaskReference
+from armtrack.robot.kinematics import fkine
 from armtrack.errors import InputError
 from armtrack.sim import KinematicPlant, RigidBodyPlant, simulate
 from armtrack.sim import _numba
@@ -29,15 +31,19 @@ FIELDS = ("q", "qd", "qdd", "tau")
 #: Families expected on the fused loop.  If one drops out (a new Params field
 #: its compiled law does not implement), implement the field in the law or
 #: take the family out of this set knowingly.
-EXPECTED_FUSED = {"pd", "computed_torque", "pid", "sliding_mode", "adaptive_robust", "adrc"}
+EXPECTED_FUSED = {"pd", "computed_torque", "pid", "sliding_mode", "adaptive_robust", "adrc",
+                  "adrc_velocity", "joint_angle_compensation", "ilc_feedforward", "task_pd_clik",
+                  "task_pd_rac"}
 
 #: Perturbed values for fields whose generic perturbation (x 1.5 + 1) has no
 #: effect in this 30 ms run: an infinite or never-reached limit, a None default.
 PERTURB = {("pid", "i_limit"): 1e-5, ("adaptive_robust", "rho_max"): 1e-4,
-           ("adaptive_robust", "rho0"): 3.0, ("adrc", "b0"): 0.5}
+           ("adaptive_robust", "rho0"): 3.0, ("adrc", "b0"): 0.5, ("adrc_velocity", "b0"): 0.5,
+           ("task_pd_clik", "period"): 2e-3, ("ilc_feedforward", "period"): 2e-3,
+           ("joint_angle_compensation", "i_limit"): 1e-5}
 
 #: Values for Params fields without a default.
-REQUIRED = {("ilc_feedforward", "u"): np.zeros((10, 1, 6))}
+REQUIRED = {("ilc_feedforward", "u"): np.linspace(0.0, 0.02, 10)[:, None, None] * np.ones((1, 1, 6))}
 
 
 def _params(name, family):
@@ -61,8 +67,28 @@ def _perturbed(value):
     return np.asarray(value, float) * 1.5 + 1.0
 
 
+def _task_ref(puma):
+    """A tool-point circle of 3 cm around the tool position at Q0P."""
+    p0 = fkine(puma, Q0P)[:3, 3]
+    w = 2.0
+
+    def fn(t):
+        c, s_ = np.cos(w * t)[:, None], np.sin(w * t)[:, None]
+        e1, e2 = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+        r = 0.03
+        return (p0 + r * (c - 1) * e1 + r * s_ * e2, r * w * (-s_ * e1 + c * e2),
+                r * w * w * (-c * e1 - s_ * e2))
+    return TaskReference(fn)
+
+
 def _run(puma, family, params, fast):
-    return simulate(puma, family, params, sine_ref(Q0P, 0.3, W), 0.03, q0=np.stack([Q0P + 0.05, Q0P - 0.03]),
+    task = family.__dict__.get("FUSED_REFERENCE", ("q_d",))[0] == "x_d"
+    ref = _task_ref(puma) if task else sine_ref(Q0P, 0.3, W)
+    # The joints start moving (qd0 != 0): puma560's Coulomb friction is sign(qd), and
+    # a joint resting at qd ~ 1e-17 would make the two paths' rounding pick opposite
+    # signs (a discrete decision, not a difference of the laws).
+    return simulate(puma, family, params, ref, 0.03, q0=np.stack([Q0P + 0.05, Q0P - 0.03]),
+                    qd0=np.stack([np.full(6, 0.2), np.full(6, -0.15)]),
                     plant=_plant(puma, family), fast=fast, log_every=3, log_tool=False)
 
 
@@ -139,3 +165,20 @@ def test_declared_fields_are_what_the_kernel_reads():
             soa = family.__dict__.get("FUSED_SOA")
             if soa is not None:                   # the SIMD kernel reads exactly these fields
                 assert family.__dict__["FUSED_FIELDS"] == _numba.SOA_KERNELS[soa], name
+
+
+@pytest.mark.parametrize("command,order", [("position", 1), ("position", 2), ("velocity", 0), ("velocity", 1)])
+def test_every_kinematic_servo_matches_numpy(puma, command, order):
+    """The fused kinematic plant (all four servo models, with velocity limits that bind) equals NumPy."""
+    name = "joint_angle_compensation" if command == "position" else "adrc_velocity"
+    family = get_controller(name)
+    plant = KinematicPlant(puma, command=command, order=order, time_constant=np.linspace(0.02, 0.07, 6),
+                           wn=25.0, zeta=0.8, vlim=np.full(6, 0.6))
+    ref = sine_ref(Q0P, 0.4, 3 * W)
+    q0 = np.stack([Q0P + 0.2, Q0P - 0.1, Q0P])
+    runs = [simulate(puma, family, family.Params(), ref, 0.2, q0=q0, plant=plant, fast=f, log_every=7,
+                     log_tool=False) for f in (True, False)]
+    assert runs[0].meta["fast"] and not runs[1].meta["fast"]
+    assert 0.59 < np.max(np.abs(runs[1].qd)) <= 0.6 + 1e-12        # the limit binds
+    for k in FIELDS:
+        np.testing.assert_allclose(getattr(runs[0], k), getattr(runs[1], k), rtol=0, atol=1e-10, err_msg=k)

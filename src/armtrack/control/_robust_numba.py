@@ -22,6 +22,9 @@ adaptive_robust    Lambda, KD, gamma (n each), sigma, phi,     rho (n)
                    rho_max
 adrc               omega_c, omega_o, b0 (n each)               z1, z2, z3,
                                                                u_prev (n each)
+adrc_velocity      omega_c, omega_o, b0 (n each)               z1, z2,
+                                                               u_prev (n each)
+joint_angle_comp.  Kc, Ki, Tv (n each), i_limit                integral (n)
 =================  ==========================================  ===============
 """
 
@@ -32,7 +35,8 @@ import numpy as np
 
 from armtrack.robot._dynamics_numba import _phys_gravity, _phys_rnea
 
-__all__ = ["pid_law", "sliding_mode_law", "adaptive_robust_law", "adrc_law"]
+__all__ = ["pid_law", "sliding_mode_law", "adaptive_robust_law", "adrc_law", "adrc_velocity_law",
+           "joint_angle_compensation_law"]
 
 
 @nb.njit(cache=True)
@@ -116,6 +120,36 @@ def adrc_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
         ui = (wc ** 2 * (r[i] - z1) + 2 * wc * (r[n + i] - z2) + r[2 * n + i] - z3) / b0
         Z[3 * n + i] = ui
         u[i] = ui
+
+
+@nb.njit(cache=True)
+def adrc_velocity_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
+    """First-order ADRC (velocity command): ESO on (q, f), then ``u = (wc (q_d - z1) + qd_d - z2) / b0``."""
+    n = q.shape[0]
+    for i in range(n):
+        wc, wo, b0 = G[i], G[n + i], G[2 * n + i]
+        z1, z2 = Z[i], Z[n + i]
+        if h > 0.0:
+            ey = q[i] - z1
+            z1n = z1 + h * (z2 + b0 * Z[2 * n + i] + 2 * wo * ey)
+            z2n = z2 + h * (wo ** 2 * ey)
+            z1, z2 = z1n, z2n
+            Z[i], Z[n + i] = z1, z2
+        ui = (wc * (r[i] - z1) + r[n + i] - z2) / b0
+        Z[2 * n + i] = ui
+        u[i] = ui
+
+
+@nb.njit(cache=True)
+def joint_angle_compensation_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
+    """Position command ``q_d + Kc e + Ki clip(∫e) + Tv qd_d``."""
+    n = q.shape[0]
+    lim = G[3 * n]
+    for i in range(n):
+        e = r[i] - q[i]
+        z = Z[i] + e * h
+        Z[i] = min(max(z, -lim), lim)
+        u[i] = r[i] + G[i] * e + G[n + i] * Z[i] + G[2 * n + i] * r[n + i]
 
 
 # The laws call robot/_dynamics_numba's kernels: recompile when that file changes.

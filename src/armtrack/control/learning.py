@@ -49,6 +49,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from armtrack._fused import FusedSetup
+from armtrack.control import _learning_numba
 from armtrack.control.base import Controller, Measurement, Reference, register
 from armtrack.errors import InputError
 
@@ -244,6 +246,29 @@ class ILCFeedforward(Controller):
 
     command_type = "position"
     Params = ILCFeedforwardParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of ILCFeedforwardParams.
+    FUSED_LAW = _learning_numba.ilc_feedforward_law
+    FUSED_FIELDS = frozenset({"u", "period"})
+    FUSED_REFERENCE = ("q_d",)
+
+    @staticmethod
+    def fused_setup(params: ILCFeedforwardParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        ILCFeedforward.init(params, robot, B, None)          # the same checks of u and period
+        return FusedSetup(np.zeros((B, 1)), np.zeros((B, 0)), False)
+
+    @staticmethod
+    def fused_reference(params: ILCFeedforwardParams, r: Reference, ts, B: int, n: int) -> np.ndarray:
+        """Rows ``[q_d, u(j)]`` (ns, B' , 2n) with the table index of :meth:`step`."""
+        (q_d,) = r.require("q_d")
+        u = np.asarray(params.u, float)
+        j = np.minimum(np.rint(np.asarray(ts) / params.period).astype(np.int64), u.shape[0] - 1)
+        q_d = np.asarray(q_d, float)
+        q_d = q_d.reshape(len(ts), -1, n)
+        Br = max(q_d.shape[1], u.shape[1])
+        out = np.empty((len(ts), Br, 2 * n))
+        out[:, :, :n] = q_d
+        out[:, :, n:] = u[j]
+        return out
 
     @staticmethod
     def init(params: ILCFeedforwardParams, robot, B: int, rng, inertials=None):

@@ -331,6 +331,18 @@ class ADRCVelocity(Controller):
 
     command_type = "velocity"
     Params = ADRCParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of ADRCParams.
+    FUSED_LAW = _robust_numba.adrc_velocity_law
+    FUSED_FIELDS = frozenset({"omega_c", "omega_o", "b0"})
+    FUSED_REFERENCE = ("q_d", "qd_d", "qdd_d")
+
+    @staticmethod
+    def fused_setup(params: ADRCParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        n = robot.n
+        G = np.concatenate([as_gain(params.omega_c, B, n, "omega_c"), as_gain(params.omega_o, B, n, "omega_o"),
+                            as_gain(1.0 if params.b0 is None else params.b0, B, n, "b0")], axis=1)
+        Z = np.concatenate([q0, np.zeros((B, 2 * n))], axis=1)   # observer starts at the first q
+        return FusedSetup(G, Z, False)
 
     @staticmethod
     def init(params: ADRCParams, robot, B, rng, inertials=None):
@@ -384,6 +396,15 @@ class JointAngleCompensation(Controller):
 
     command_type = "position"
     Params = JointAngleCompensationParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of the Params.
+    FUSED_LAW = _robust_numba.joint_angle_compensation_law
+    FUSED_FIELDS = frozenset({"Kc", "Ki", "Tv", "i_limit"})
+    FUSED_REFERENCE = ("q_d", "qd_d", "qdd_d")
+
+    @staticmethod
+    def fused_setup(params: JointAngleCompensationParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        G = gain_rows(params, ("Kc", "Ki", "Tv"), B, robot.n, (float(params.i_limit),))
+        return FusedSetup(G, np.zeros((B, robot.n)), False)
 
     @staticmethod
     def init(params: JointAngleCompensationParams, robot, B, rng, inertials=None):

@@ -37,7 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from armtrack.control.base import Controller, Measurement, Reference, as_gain, register
+from armtrack._fused import FusedSetup
+from armtrack.control import _task_numba
+from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain_rows, register
 from armtrack.errors import InputError
 from armtrack.robot import kinematics as kin
 from armtrack.robot import dynamics as _dyn
@@ -124,6 +126,21 @@ def dls_solve(J, v, damping: float = 0.0) -> np.ndarray:
     return np.einsum("bmn,bm->bn", J, y)
 
 
+def _task_rows(r: Reference, ts, B: int, with_acc: bool) -> np.ndarray:
+    """Reference rows ``[p_d, v_d(, a_d)]`` (ns, B', 6 or 9) of the fused task laws."""
+    X, V = r.require("x_d", "xd_d")
+    ns = len(ts)
+
+    def lead(a, tail):
+        a = np.asarray(a, float)
+        return a.reshape((ns, -1) + tail)
+    parts = [lead(X, (4, 4))[..., :3, 3], lead(V, (6,))[..., :3]]
+    if with_acc:
+        parts.append(np.zeros((ns, 1, 3)) if r.xdd_d is None else lead(r.xdd_d, (6,))[..., :3])
+    Br = max(p.shape[1] for p in parts)
+    return np.concatenate([np.broadcast_to(p, (ns, Br, 3)) for p in parts], axis=2)
+
+
 def _task_errors(robot, meas: Measurement, ref: Reference):
     X, V = ref.require("x_d", "xd_d")
     B = meas.q.shape[0]
@@ -192,6 +209,21 @@ class TaskPD(Controller):
 
     command_type = "position"
     Params = TaskPDParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of TaskPDParams.
+    FUSED_LAW = _task_numba.clik_law
+    FUSED_FIELDS = frozenset({"Kp", "Td", "period", "damping", "feedforward"})
+    FUSED_REFERENCE = ("x_d", "xd_d")
+
+    @staticmethod
+    def fused_setup(params: TaskPDParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        TaskPD.init(params, robot, B, None)                  # the same checks of period and damping
+        G = gain_rows(params, ("Kp", "Td"), B, 3, (float(params.period), float(params.damping),
+                                                   float(bool(params.feedforward)), *robot.tool[:3, 3]))
+        return FusedSetup(G, np.zeros((B, robot.n + 1)), True)
+
+    @staticmethod
+    def fused_reference(params: TaskPDParams, r: Reference, ts, B: int, n: int) -> np.ndarray:
+        return _task_rows(r, ts, B, with_acc=False)
 
     @staticmethod
     def init(params: TaskPDParams, robot, B: int, rng, inertials=None) -> TaskPDState:
@@ -244,6 +276,20 @@ class ResolvedAcceleration(Controller):
 
     command_type = "torque"
     Params = ResolvedAccelerationParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of the Params.
+    FUSED_LAW = _task_numba.rac_law
+    FUSED_FIELDS = frozenset({"Kp", "Td", "damping", "friction_comp"})
+    FUSED_REFERENCE = ("x_d", "xd_d", "xdd_d")
+
+    @staticmethod
+    def fused_setup(params: ResolvedAccelerationParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        fric = 1.0 if params.friction_comp else 0.0          # the robot kernels' viscous + sign mode
+        G = gain_rows(params, ("Kp", "Td"), B, 3, (float(params.damping), fric, *robot.tool[:3, 3]))
+        return FusedSetup(G, np.zeros((B, 0)), True)
+
+    @staticmethod
+    def fused_reference(params: ResolvedAccelerationParams, r: Reference, ts, B: int, n: int) -> np.ndarray:
+        return _task_rows(r, ts, B, with_acc=True)
 
     @staticmethod
     def init(params: ResolvedAccelerationParams, robot, B: int, rng, inertials=None) -> TaskPDState:

@@ -1,13 +1,18 @@
-"""Fused Numba loop: rigid-body plant + a compiled control law + RK4.
+"""Fused Numba loop: a compiled plant + a compiled control law + RK4.
 
 The same math as the NumPy path of :func:`armtrack.sim.simulate` (tested
-equal to rounding): per plant step, check divergence, compute the
-controller's command from the true state and the reference, clip it to
-``±tlim``, evaluate forward dynamics (``M qdd = tau - C qd - g - friction``)
-and take one RK4 step with the torque held.  Used only when the
-configuration has nothing the fused loop lacks (single-rate, no delays, no
-disturbances, no estimator, a controller family whose every Params field
-its compiled law implements); see :func:`why_not` / :func:`can_use`.
+equal to rounding), step for step in its order: measure (``plant.measured``),
+check divergence, compute the controller's command from the measurement and
+the reference, saturate it (``plant.applied``), evaluate the state
+derivative, log, take one RK4 step with the command held, project.  Used
+only when the configuration has nothing the fused loop lacks (single-rate,
+no delays, no disturbances, no estimator, a controller family whose every
+Params field its compiled law implements); see :func:`why_not` /
+:func:`can_use`.
+
+Plants: :class:`~armtrack.sim.plants.RigidBodyPlant` of a physical chain and
+every servo model of :class:`~armtrack.sim.plants.KinematicPlant`, as the
+compiled functions of :mod:`armtrack.sim._plants_numba` (:func:`fused_plant`).
 
 The control law is the family's own: a compiled function declared on the
 family class (``FUSED_LAW``, with ``FUSED_FIELDS``, ``FUSED_REFERENCE`` and
@@ -52,7 +57,7 @@ from numba import types
 from armtrack import _fused
 from armtrack.errors import DivergenceError, InputError
 from armtrack.robot import _dynamics_numba as _dn
-from armtrack.robot._dynamics_numba import _phys_fd
+from armtrack.sim import _plants_numba as _pn
 
 __all__ = ["can_use", "why_not", "fused_law", "run", "pack_plant", "SOA_MIN_B", "SOA_KERNELS"]
 
@@ -104,62 +109,56 @@ def pack_plant(robot, inertials, B: int, path: str = "inertials") -> np.ndarray:
 # ---------------------------------------------------------------------------
 # The fused loop
 # ---------------------------------------------------------------------------
-@nb.njit(cache=True)
-def _accel(Pp, n, mdh, q, qd, tau, pfric, W, out):
-    """Plant forward dynamics into ``out``; NaN (reported as divergence) if M is not PD."""
-    if not _phys_fd(Pp, n, mdh, q, qd, tau, pfric, 1.0, W, out):
-        for i in range(n):
-            out[i] = np.nan
-
-
 @nb.njit(cache=True, parallel=True)
-def _chunk(k0, nsteps, N, x, mdh, PP, pfric, PC, law, G, Z, tlim, R, dt, log_every, qd_bound,
-           Lq, Lqd, Lqdd, Ltau, status, nw):
+def _chunk(k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project, law, G, Z, U,
+           R, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
     B = x.shape[0]
     for bb in nb.prange(B):
         # The episode body is a separate function so that no per-episode
         # scratch allocation can be hoisted out of the parallel loop.
-        _episode(np.int64(bb), k0, nsteps, N, x, mdh, PP, pfric, PC, law, G, Z, tlim, R, dt,
-                 log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
+        _episode(np.int64(bb), k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project,
+                 law, G, Z, U, R, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
 
 
-_F2, _F3 = types.float64[:, ::1], types.float64[:, :, ::1]
-#: Explicit signature of :func:`_chunk`: the law is a first-class function
-#: (``armtrack._fused.LAW_TYPE``), so one compiled, cached loop serves every family.
-_CHUNK_SIG = types.void(types.int64, types.int64, types.int64, _F2, types.int64, _F2, types.int64, _F2,
-                        _fused.LAW_TYPE, _F2, _F2, types.float64[::1], _F3, types.float64, types.int64,
-                        types.float64, _F3, _F3, _F3, _F3, types.int64[::1], types.int64)
+_F2, _F3, _V = types.float64[:, ::1], types.float64[:, :, ::1], types.float64[::1]
+#: Explicit signature of :func:`_chunk`: the plant's five functions and the law are
+#: first-class functions (function pointers), so one compiled, cached loop serves
+#: every plant and every family.
+_CHUNK_SIG = types.void(types.int64, types.int64, types.int64, _F2, types.int64, _F2, _F2,
+                        *(types.FunctionType(s) for s in _pn.SIGS), _fused.LAW_TYPE, _F2, _F2, _F2,
+                        _F3, types.float64, types.int64, types.float64, _F3, _F3, _F3, _F3,
+                        types.int64[::1], types.int64)
 
 
 @nb.njit(cache=True)
-def _episode(b, k0, nsteps, N, x, mdh, PP, pfric, PC, law, G, Z, tlim, R, dt, log_every, qd_bound,
-             Lq, Lqd, Lqdd, Ltau, status, nw):
-    n = tlim.shape[0]
+def _episode(b, k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project, law, G, Z, U,
+             R, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
+    """Steps ``k0 .. k0 + nsteps - 1`` of episode b, in the order of the NumPy loop:
+    measure, check, control, saturate, derivative, log, RK4 with the command held, project."""
+    n = U.shape[1]
+    m = x.shape[1]
     if status[b] >= 0:
         return
     Pp = PP[min(b, PP.shape[0] - 1)]            # Bx is 1 or B
     Pc = PC[min(b, PC.shape[0] - 1)]
     ir = min(b, R.shape[1] - 1)
-    Gb, Zb = G[b], Z[b]
+    Gb, Zb, up = G[b], Z[b], U[b]               # up: the previous applied command (carried)
     W = np.empty(nw)                            # robot-kernel workspace (shared by plant and law)
     S = np.empty(_fused.SCRATCH_PER_JOINT * n)  # the law's scratch
-    q, qd = np.empty(n), np.empty(n)
-    tau = np.empty(n)
-    k1q, k1v = np.empty(n), np.empty(n)
-    k2q, k2v = np.empty(n), np.empty(n)
-    k3q, k3v = np.empty(n), np.empty(n)
-    k4q, k4v = np.empty(n), np.empty(n)
-    yq, yv = np.empty(n), np.empty(n)
-    for i in range(n):
-        q[i] = x[b, i]
-        qd[i] = x[b, n + i]
+    xs = np.empty(m)
+    q, qd, u = np.empty(n), np.empty(n), np.empty(n)
+    lq, lqd, lqdd = np.empty(n), np.empty(n), np.empty(n)
+    k1, k2, k3, k4, y = np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    for j in range(m):
+        xs[j] = x[b, j]
     for s in range(nsteps):
         k = k0 + s
         if k > N:
             break
+        measured(Pp, xs, up, q, qd)
         bad = False
-        for i in range(n):
-            if not (np.isfinite(q[i]) and np.isfinite(qd[i])):
+        for j in range(m):
+            if not np.isfinite(xs[j]):
                 bad = True
         if bad:
             status[b] = 2 * k
@@ -173,82 +172,69 @@ def _episode(b, k0, nsteps, N, x, mdh, PP, pfric, PC, law, G, Z, tlim, R, dt, lo
         t = k * dt
         # Tick length as the NumPy steps compute it (t - t_prev; 0 at the first tick).
         h = t - (k - 1) * dt if k > 0 else 0.0
-        law(t, h, q, qd, R[s, ir], Gb, Zb, Pc, mdh, W, S, tau)
-        for i in range(n):
-            if tau[i] > tlim[i]:
-                tau[i] = tlim[i]
-            elif tau[i] < -tlim[i]:
-                tau[i] = -tlim[i]
-        _accel(Pp, n, mdh, q, qd, tau, pfric, W, k1v)
+        law(t, h, q, qd, R[s, ir], Gb, Zb, Pc, mdh, W, S, u)
+        applied(Pp, u)
+        rhs(Pp, mdh, xs, u, W, k1)
         bad = False
-        for i in range(n):
-            if not np.isfinite(k1v[i]):
+        for j in range(m):
+            if not np.isfinite(k1[j]):
                 bad = True
         if bad:
             status[b] = 2 * k
             break
         if k % log_every == 0:
             li = k // log_every
+            outputs(Pp, xs, u, k1, lq, lqd, lqdd)
             for i in range(n):
-                Lq[li, b, i] = q[i]
-                Lqd[li, b, i] = qd[i]
-                Lqdd[li, b, i] = k1v[i]
-                Ltau[li, b, i] = tau[i]
+                Lq[li, b, i] = lq[i]
+                Lqd[li, b, i] = lqd[i]
+                Lqdd[li, b, i] = lqdd[i]
+                Ltau[li, b, i] = u[i]
+        for i in range(n):
+            up[i] = u[i]
         if k == N:
             break
         h2 = 0.5 * dt
-        for i in range(n):
-            k1q[i] = qd[i]
-            yq[i] = q[i] + h2 * k1q[i]
-            yv[i] = qd[i] + h2 * k1v[i]
-        _accel(Pp, n, mdh, yq, yv, tau, pfric, W, k2v)
-        for i in range(n):
-            k2q[i] = yv[i]
-        for i in range(n):
-            yq[i] = q[i] + h2 * k2q[i]
-            yv[i] = qd[i] + h2 * k2v[i]
-        _accel(Pp, n, mdh, yq, yv, tau, pfric, W, k3v)
-        for i in range(n):
-            k3q[i] = yv[i]
-        for i in range(n):
-            yq[i] = q[i] + dt * k3q[i]
-            yv[i] = qd[i] + dt * k3v[i]
-        _accel(Pp, n, mdh, yq, yv, tau, pfric, W, k4v)
-        for i in range(n):
-            k4q[i] = yv[i]
-        for i in range(n):
-            q[i] = q[i] + (dt / 6.0) * (k1q[i] + 2.0 * k2q[i] + 2.0 * k3q[i] + k4q[i])
-            qd[i] = qd[i] + (dt / 6.0) * (k1v[i] + 2.0 * k2v[i] + 2.0 * k3v[i] + k4v[i])
-    for i in range(n):
-        x[b, i] = q[i]
-        x[b, n + i] = qd[i]
+        for j in range(m):
+            y[j] = xs[j] + h2 * k1[j]
+        rhs(Pp, mdh, y, u, W, k2)
+        for j in range(m):
+            y[j] = xs[j] + h2 * k2[j]
+        rhs(Pp, mdh, y, u, W, k3)
+        for j in range(m):
+            y[j] = xs[j] + dt * k3[j]
+        rhs(Pp, mdh, y, u, W, k4)
+        for j in range(m):
+            xs[j] = xs[j] + (dt / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        project(Pp, xs)
+    for j in range(m):
+        x[b, j] = xs[j]
 
 
 _ENTRY = {}
 
 
-def _chunk_entry():
-    """The compiled entry point of ``_chunk`` for :data:`_CHUNK_SIG` (compiled or loaded once).
+def _entry(fn, sig):
+    """The compiled entry point of ``fn`` for the explicit signature ``sig`` (compiled or loaded once).
 
     Calling the dispatcher with a law would specialise it on that law's
     dispatcher type (recompiled in every process); the entry point of the
-    explicit signature converts the law to a function pointer instead.
+    explicit signature converts each function argument to a pointer instead.
     """
-    ep = _ENTRY.get("chunk")
+    ep = _ENTRY.get(fn)
     if ep is None:
-        _chunk.compile(_CHUNK_SIG)
-        ep = _ENTRY["chunk"] = _chunk.overloads[_CHUNK_SIG.args].entry_point
+        fn.compile(sig)
+        ep = _ENTRY[fn] = fn.overloads[sig.args].entry_point
     return ep
 
 
-def _law_pointer(law):
-    """``law`` compiled for :data:`armtrack._fused.LAW_SIG` (loaded from its cache when warm)."""
-    if not hasattr(law, "compile") or not hasattr(law, "overloads"):
-        raise InputError(f"FUSED_LAW must be a numba.njit function, got {type(law).__name__}",
-                         path="controller")
-    if _fused.LAW_SIG.args not in law.overloads:
-        law.compile(_fused.LAW_SIG)
-    return law
+def _pointer(fn, sig, what):
+    """``fn`` compiled for ``sig`` (loaded from its cache when warm), ready to pass as a pointer."""
+    if not hasattr(fn, "compile") or not hasattr(fn, "overloads"):
+        raise InputError(f"{what} must be a numba.njit function, got {type(fn).__name__}", path="controller")
+    if sig.args not in fn.overloads:
+        fn.compile(sig)
+    return fn
 
 
 # ---------------------------------------------------------------------------
@@ -302,12 +288,13 @@ def why_not(robot, family, params, plant, integrator, estimator, sched, controll
             controller_inertials, kc, ks, sensor_delay, actuator_delay, reference,
             energy_bound) -> str | None:
     """None when the fused loop implements exactly this configuration, else the reason it does not."""
-    from armtrack.sim.plants import RigidBodyPlant
+    from armtrack.sim.plants import KinematicPlant, RigidBodyPlant
     _, reason = fused_law(family, params)             # first: the message names the family
     if reason is not None:
         return reason
-    if type(plant) is not RigidBodyPlant:
-        return f"plant {type(plant).__name__} (the fused loop integrates RigidBodyPlant only)"
+    if type(plant) not in (RigidBodyPlant, KinematicPlant):
+        return (f"plant {type(plant).__name__} (the fused loop integrates RigidBodyPlant and "
+                f"KinematicPlant)")
     if integrator != "rk4":
         return f"integrator {integrator!r} (the fused loop uses 'rk4')"
     if estimator is not None:
@@ -384,10 +371,10 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     from armtrack.sim.runlog import RunLog
     n = robot.n
     mdh = int(robot.convention == "mdh")
-    PP = pack_plant(robot, plant.inertials, B, "plant.inertials")
+    q0, qd0 = np.asarray(q0, float), np.asarray(qd0, float)
+    funcs, PP, x, U = fused_plant(plant, robot, B, q0, qd0, family.command_type)
     c_robot = robot if controller_robot is None else controller_robot
-    setup = family.fused_setup(params, c_robot, B, np.asarray(q0, float), np.asarray(qd0, float),
-                               controller_inertials)
+    setup = family.fused_setup(params, c_robot, B, q0, qd0, controller_inertials)
     if not isinstance(setup, _fused.FusedSetup) or setup.G.shape[0] != B or setup.Z.shape[0] != B:
         raise InputError(f"{_family_label(family)}.fused_setup must return a FusedSetup with "
                          f"{B} rows", path="controller")
@@ -396,48 +383,99 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
         c_in = inertials_of(c_robot) if controller_inertials is None else controller_inertials
         PC = pack_plant(c_robot, c_in, B, "controller_inertials")
     else:
-        PC = PP
-    pfric = _FRIC_SIGN if plant.has_friction else 0
-    tlim = plant.tlim if plant.saturate else np.full(n, np.inf)
-    tlim = np.ascontiguousarray(np.broadcast_to(tlim, (n,)) if np.ndim(tlim) <= 1 else tlim[0], float)
+        PC = np.zeros((1, 1))                   # never read by a law without a model
     T = N // log_every + 1
     Lq, Lqd, Lqdd, Ltau = (np.empty((T, B, n)) for _ in range(4))
-    x = np.ascontiguousarray(np.concatenate([q0, qd0], axis=1))
     status = np.full(B, -1, dtype=np.int64)
-    nw = _dn.work_size(n)
+    nw = max(_dn.work_size(n), 2 * n)
     fields = tuple(family.__dict__["FUSED_REFERENCE"])
+    custom_ref = family.__dict__.get("fused_reference")
+    tl = plant.tlim if getattr(plant, "saturate", False) else np.full(n, np.inf)
+    use_soa = use_soa and plant.command_type == "torque" and np.ndim(tl) <= 1
     if use_soa:
         from armtrack.sim import _numba_soa
-        geo7, base, grav, pin = _numba_soa.from_packed(PP, n)
-        cin = pin if PC is PP else _numba_soa.from_packed(PC, n)[3]
+        PR = pack_plant(robot, plant.inertials, B, "plant.inertials")
+        geo7, base, grav, pin = _numba_soa.from_packed(PR, n)
+        cin = pin if not setup.model else _numba_soa.from_packed(PC, n)[3]
         share = all(np.array_equal(a, b) for a, b in zip(pin, cin))
         Kp, Kd = as_gain(params.Kp, B, n, "Kp"), as_gain(params.Kd, B, n, "Kd")
+        tlim = np.ascontiguousarray(np.broadcast_to(tl, (n,)), float)
         if soa == "computed_torque":
             ctype, cfric = _CT, bool(params.friction_comp)
         else:
             ctype, cfric = (_PD_G if params.gravity_comp else _PD), False
     else:
-        chunk = _chunk_entry()
-        law = _law_pointer(law)
+        chunk = _entry(_chunk, _CHUNK_SIG)
+        funcs = tuple(_pointer(f, sg, "a fused plant function") for f, sg in zip(funcs, _pn.SIGS))
+        law = _pointer(law, _fused.LAW_SIG, "FUSED_LAW")
     CH = 512
     for k0 in range(0, N + 1, CH):
         ns = min(CH, N + 1 - k0)
-        R = _reference_rows(sample_reference(reference, (k0 + np.arange(ns)) * dt), fields, ns, B, n)
+        ts = (k0 + np.arange(ns)) * dt
+        r = sample_reference(reference, ts)
+        R = (_reference_rows(r, fields, ns, B, n) if custom_ref is None
+             else _check_rows(custom_ref(params, r, ts, B, n), ns, B, family))
         if use_soa:
             rq, rqd, rqdd = (np.ascontiguousarray(R[:, :, j * n:(j + 1) * n]) for j in range(3))
             _numba_soa.run_blocks(k0, ns, N, x, geo7, mdh, base, grav, pin, plant.has_friction, cin,
                                   share, cfric, ctype, Kp, Kd, tlim, rq, rqd, rqdd, dt, log_every,
                                   qd_bound, Lq, Lqd, Lqdd, Ltau, status)
         else:
-            chunk(k0, ns, N, x, mdh, PP, pfric, PC, law, setup.G, setup.Z, tlim, R, dt, log_every,
+            chunk(k0, ns, N, x, mdh, PP, PC, *funcs, law, setup.G, setup.Z, U, R, dt, log_every,
                   qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
         if np.any(status >= 0):
             b = int(np.argmax(status >= 0))
             k, kind = divmod(int(status[b]), 2)
             what = f"|qd| exceeded {qd_bound:g}" if kind else "state became NaN/inf"
-            raise DivergenceError(f"{what} in episode {b}", t=k * dt,
-                                  state={"episode": b, "q": x[b, :n].copy(), "qd": x[b, n:].copy()})
+            state = {"episode": b, "q": x[b, :n].copy()}
+            if x.shape[1] == 2 * n:
+                state["qd"] = x[b, n:].copy()
+            raise DivergenceError(f"{what} in episode {b}", t=k * dt, state=state)
     return RunLog(t=np.arange(T) * (log_every * dt), q=Lq, qd=Lqd, qdd=Lqdd, tau=Ltau, meta=meta)
+
+
+def fused_plant(plant, robot, B, q0, qd0, command_type):
+    """The compiled functions, packed rows and initial state of ``plant`` for the fused loop.
+
+    Returns
+    -------
+    funcs : tuple of 5 compiled functions
+        ``(rhs, outputs, measured, applied, project)`` of :mod:`armtrack.sim._plants_numba`.
+    PP : (Bp, K) float64
+        Packed rows, ``Bp`` 1 (shared) or B.
+    x : (B, m) float64
+        Initial state (``plant.initial_state``).
+    U : (B, n) float64
+        The applied command before the first tick (the NumPy loop's ``u_prev``):
+        ``q0`` for position commands, else zeros, through ``plant.applied``.
+    """
+    from armtrack.sim.plants import RigidBodyPlant
+    n = robot.n
+    x = np.ascontiguousarray(plant.initial_state(q0, qd0), dtype=float)
+    cmd0 = q0.copy() if command_type == "position" else np.zeros((B, n))
+    U = np.ascontiguousarray(np.broadcast_to(plant.applied(cmd0), (B, n)), dtype=float)
+    if type(plant) is RigidBodyPlant:
+        P = pack_plant(robot, plant.inertials, B, "plant.inertials")
+        tl = plant.tlim if plant.saturate else np.full(n, np.inf)
+        tl = np.broadcast_to(np.asarray(tl, float), (B, n) if np.ndim(tl) > 1 else (n,))
+        Bp = max(P.shape[0], tl.shape[0] if tl.ndim > 1 else 1)
+        PP = np.empty((Bp, P.shape[1] + 1 + n))
+        PP[:, :P.shape[1]] = P
+        PP[:, P.shape[1]] = _FRIC_SIGN if plant.has_friction else 0
+        PP[:, P.shape[1] + 1:] = tl
+        return _pn.RIGID, np.ascontiguousarray(PP), x, U
+    mode = _pn.KIN_MODES[(plant.command_type, plant.order)]
+    cols = [np.broadcast_to(np.asarray(v, float), (B, n)) for v in (plant.T, plant.wn, plant.zeta, plant.vlim)]
+    PP = np.concatenate([np.full((B, 1), float(mode))] + cols, axis=1)
+    return _pn.KINEMATIC, np.ascontiguousarray(PP), x, U
+
+
+def _check_rows(R, ns, B, family) -> np.ndarray:
+    R = np.ascontiguousarray(R, dtype=float)
+    if R.ndim != 3 or R.shape[0] != ns or R.shape[1] not in (1, B):
+        raise InputError(f"{_family_label(family)}.fused_reference must return ({ns}, 1 or {B}, nr) "
+                         f"rows, got {R.shape}", path="controller")
+    return R
 
 
 def _reference_rows(r, fields, ns, B, n) -> np.ndarray:
@@ -462,8 +500,9 @@ def _reference_rows(r, fields, ns, B, n) -> np.ndarray:
     return R
 
 
-# The kernels above call robot/_dynamics_numba's: recompile when that file changes.
+# The loop's machine code holds armtrack._fused's constants (the law's scratch size)
+# and, through the SoA driver, nothing else of another module; the plants and laws
+# are called through pointers and guard their own caches.
 from armtrack import _numba_cache  # noqa: E402
-from armtrack.robot import _dynamics_numba as _dep_dyn  # noqa: E402
 
-_numba_cache.guard(globals(), _dep_dyn)
+_numba_cache.guard(globals(), _fused)

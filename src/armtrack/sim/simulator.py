@@ -204,11 +204,11 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
         Save the log there when (and only when) the run succeeds.
     fast : "auto", True or False
         Use the fused Numba loop when the configuration allows it
-        (rigid plant, RK4, single rate, no delays, disturbances or
+        (rigid-body or kinematic plant, RK4, single rate, no delays, disturbances or
         estimator, and a controller family whose compiled law implements
         every field of its Params: ``FUSED_LAW`` / ``FUSED_FIELDS``, see
-        :mod:`armtrack._fused`; today pd, computed_torque, pid,
-        sliding_mode, adaptive_robust and adrc); "auto" uses it
+        :mod:`armtrack._fused`; today every shipped family except the
+        closed-form task-space ones, task_space_ct and rbf_task_space); "auto" uses it
         when possible (and ``B <= FAST_AUTO_MAX_B`` if that is set); True
         requires it (InputError naming what is missing, e.g. the family and
         its unimplemented Params fields), False forbids it.  Large B runs

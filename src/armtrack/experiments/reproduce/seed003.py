@@ -129,7 +129,17 @@ def _rigid_evaluator(robot, plant, q0, duration, t_eval, t_plot):
     from armtrack.control.basic import ComputedTorqueParams
     from armtrack.errors import DivergenceError
     from armtrack.sim import joint_reference, simulate
-    jref = joint_reference(fn=lambda t: helix_joint(robot, t))
+    # The IK'd reference is the same for every candidate: solve it once on the
+    # plant grid (the simulator samples at k * DT, the same products as here).
+    grid = np.arange(int(round(duration / DT)) + 1) * DT
+    table = helix_joint(robot, grid)
+
+    def ref_fn(t):
+        k = np.rint(np.asarray(t, float) / DT).astype(np.int64)
+        if len(k) and k.min() >= 0 and k.max() < len(grid) and np.array_equal(grid[k], t):
+            return tuple(a[k] for a in table)
+        return helix_joint(robot, t)
+    jref = joint_reference(fn=ref_fn)
     every = int(round((t_plot[1] - t_plot[0]) / DT))
     ie = np.round(t_eval / (every * DT)).astype(int)
     p_d = helix(t_eval)[0][:, None]
