@@ -182,3 +182,21 @@ def test_every_kinematic_servo_matches_numpy(puma, command, order):
     assert 0.59 < np.max(np.abs(runs[1].qd)) <= 0.6 + 1e-12        # the limit binds
     for k in FIELDS:
         np.testing.assert_allclose(getattr(runs[0], k), getattr(runs[1], k), rtol=0, atol=1e-10, err_msg=k)
+
+
+@pytest.mark.parametrize("name,kc,ks", [("pid", 4, 1), ("adrc", 2, 3), ("task_pd_rac", 5, 5),
+                                        ("joint_angle_compensation", 3, 2)])
+def test_control_and_sensor_rates_below_the_plant_rate_match_numpy(puma, name, kc, ks):
+    """Multi-rate: command held for kc plant steps, measurement for ks (chunks of 512
+    steps end mid-period: the held values carry across)."""
+    family = get_controller(name)
+    task = family.__dict__["FUSED_REFERENCE"][0] == "x_d"
+    ref = _task_ref(puma) if task else sine_ref(Q0P, 0.3, W)
+    kw = dict(q0=np.stack([Q0P + 0.05, Q0P - 0.03]), qd0=np.stack([np.full(6, 0.2), np.full(6, -0.15)]),
+              plant=_plant(puma, family), log_every=5, log_tool=False, dt=1e-3,
+              control_rate=1e3 / kc, sensor_rate=1e3 / ks)
+    a = simulate(puma, family, _params(name, family), ref, 0.6, fast=True, **kw)
+    b = simulate(puma, family, _params(name, family), ref, 0.6, fast=False, **kw)
+    assert a.meta["fast"] and not b.meta["fast"]
+    for k in FIELDS:
+        np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-8, err_msg=k)

@@ -14,8 +14,8 @@ not hold, travels in ``G``.
   that carries axis i and ``ȯ_i`` the velocity of the point ``o_i`` on it,
   ``d/dt J_i = (ω_i x z_i) x (p - o_i) + z_i x (ṗ - ȯ_i)`` (revolute) or
   ``ω_i x z_i`` (prismatic).
-* Damped least squares ``J^T (J J^T + λ² I)^-1 v`` with a 3 x 3 LU solve
-  (partial pivoting, as ``numpy.linalg.solve``).
+* Damped least squares ``J^T (J J^T + λ² I)^-1 v`` with a scalar 3 x 3
+  Cholesky solve (the matrix is symmetric positive definite).
 
 Layouts: ``G = [Kp (3), Td (3), period, damping, feedforward, tool (3)]`` for
 CLIK and ``[Kp (3), Td (3), damping, friction mode, tool (3)]`` for RAC;
@@ -26,6 +26,7 @@ CLIK and ``[Kp (3), Td (3), damping, friction mode, tool (3)]`` for RAC;
 from __future__ import annotations
 
 import numba as nb
+import numpy as np
 
 from armtrack.robot._dynamics_numba import _HDR, _STRIDE, _dh_frame, _phys_rnea
 
@@ -65,33 +66,37 @@ def _tool_jacobian(Pc, n, mdh, q, tx, ty, tz, S):
 
 @nb.njit(cache=True)
 def _dls(S, n, lam, v0, v1, v2, out):
-    """``out = J^T (J J^T + lam^2 I)^-1 v`` with J in S[6n:9n] (row-major)."""
-    A = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
-    for r in range(3):
-        for c in range(3):
-            s = 0.0
-            for i in range(n):
-                s += S[(6 + r) * n + i] * S[(6 + c) * n + i]
-            A[r][c] = s
-        A[r][r] += lam * lam
-    b = [v0, v1, v2]
-    # LU with partial pivoting (3 x 3).
-    for k in range(3):
-        p = k
-        for r in range(k + 1, 3):
-            if abs(A[r][k]) > abs(A[p][k]):
-                p = r
-        if p != k:
-            A[k], A[p] = A[p], A[k]
-            b[k], b[p] = b[p], b[k]
-        for r in range(k + 1, 3):
-            f = A[r][k] / A[k][k]
-            for c in range(k, 3):
-                A[r][c] -= f * A[k][c]
-            b[r] -= f * b[k]
-    y2 = b[2] / A[2][2]
-    y1 = (b[1] - A[1][2] * y2) / A[1][1]
-    y0 = (b[0] - A[0][1] * y1 - A[0][2] * y2) / A[0][0]
+    """``out = J^T (J J^T + lam^2 I)^-1 v`` with J in S[6n:9n] (row-major).
+
+    ``J J^T + lam^2 I`` is symmetric positive definite (lam > 0, or J of full
+    row rank): a scalar 3 x 3 Cholesky solve, no allocation.  A singular
+    matrix gives NaN, which the loop reports as divergence.
+    """
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    for i in range(n):
+        j0, j1, j2 = S[6 * n + i], S[7 * n + i], S[8 * n + i]
+        a00 += j0 * j0
+        a01 += j0 * j1
+        a02 += j0 * j2
+        a11 += j1 * j1
+        a12 += j1 * j2
+        a22 += j2 * j2
+    l2 = lam * lam
+    a00 += l2
+    a11 += l2
+    a22 += l2
+    l00 = np.sqrt(a00)
+    l10 = a01 / l00
+    l20 = a02 / l00
+    l11 = np.sqrt(a11 - l10 * l10)
+    l21 = (a12 - l20 * l10) / l11
+    l22 = np.sqrt(a22 - l20 * l20 - l21 * l21)
+    w0 = v0 / l00
+    w1 = (v1 - l10 * w0) / l11
+    w2 = (v2 - l20 * w0 - l21 * w1) / l22
+    y2 = w2 / l22
+    y1 = (w1 - l21 * y2) / l11
+    y0 = (w0 - l10 * y1 - l20 * y2) / l00
     for i in range(n):
         out[i] = S[6 * n + i] * y0 + S[7 * n + i] * y1 + S[8 * n + i] * y2
 
@@ -112,16 +117,13 @@ def clik_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
     n = q.shape[0]
     ptx, pty, ptz = _tool_jacobian(Pc, n, mdh, q, G[9], G[10], G[11], S)
     vx, vy, vz = _tool_velocity(S, n, qd)
-    e = (r[0] - ptx, r[1] - pty, r[2] - ptz)
-    de = (r[3] - vx, r[4] - vy, r[5] - vz)
-    ff = G[8] != 0.0
-    v = [0.0, 0.0, 0.0]
-    for k in range(3):
-        v[k] = G[k] * e[k] + G[3 + k] * de[k]
-        if ff:
-            v[k] = v[k] + r[3 + k]
+    v0 = G[0] * (r[0] - ptx) + G[3] * (r[3] - vx)
+    v1 = G[1] * (r[1] - pty) + G[4] * (r[4] - vy)
+    v2 = G[2] * (r[2] - ptz) + G[5] * (r[5] - vz)
+    if G[8] != 0.0:
+        v0, v1, v2 = v0 + r[3], v1 + r[4], v2 + r[5]
     qdc = S[9 * n:10 * n]
-    _dls(S, n, G[7], v[0], v[1], v[2], qdc)
+    _dls(S, n, G[7], v0, v1, v2, qdc)
     if Z[n] == 0.0:
         for i in range(n):
             Z[i] = q[i]
@@ -174,14 +176,11 @@ def rac_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
         ax += cx * qd[i]
         ay += cy * qd[i]
         az += cz * qd[i]
-    a = [0.0, 0.0, 0.0]
-    e = (r[0] - ptx, r[1] - pty, r[2] - ptz)
-    de = (r[3] - vx, r[4] - vy, r[5] - vz)
-    jdqd = (ax, ay, az)
-    for k in range(3):
-        a[k] = r[6 + k] + G[k] * e[k] + G[3 + k] * de[k] - jdqd[k]
+    a0 = r[6] + G[0] * (r[0] - ptx) + G[3] * (r[3] - vx) - ax
+    a1 = r[7] + G[1] * (r[1] - pty) + G[4] * (r[4] - vy) - ay
+    a2 = r[8] + G[2] * (r[2] - ptz) + G[5] * (r[5] - vz) - az
     qddc = S[9 * n:10 * n]
-    _dls(S, n, G[6], a[0], a[1], a[2], qddc)
+    _dls(S, n, G[6], a0, a1, a2, qddc)
     _phys_rnea(Pc, n, mdh, q, qd, qddc, int(G[7]), 1.0, W, u)
 
 

@@ -5,8 +5,7 @@ equal to rounding), step for step in its order: measure (``plant.measured``),
 check divergence, compute the controller's command from the measurement and
 the reference, saturate it (``plant.applied``), evaluate the state
 derivative, log, take one RK4 step with the command held, project.  Used
-only when the configuration has nothing the fused loop lacks (single-rate,
-no delays, no disturbances, no estimator, a controller family whose every
+only when the configuration has nothing the fused loop lacks (no delays, no disturbances, no estimator, a controller family whose every
 Params field its compiled law implements); see :func:`why_not` /
 :func:`can_use`.
 
@@ -110,14 +109,14 @@ def pack_plant(robot, inertials, B: int, path: str = "inertials") -> np.ndarray:
 # The fused loop
 # ---------------------------------------------------------------------------
 @nb.njit(cache=True, parallel=True)
-def _chunk(k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project, law, G, Z, U,
-           R, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
+def _chunk(k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project, law, G, Z, C,
+           R, dt, kc, ks, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
     B = x.shape[0]
     for bb in nb.prange(B):
         # The episode body is a separate function so that no per-episode
         # scratch allocation can be hoisted out of the parallel loop.
         _episode(np.int64(bb), k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project,
-                 law, G, Z, U, R, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
+                 law, G, Z, C, R, dt, kc, ks, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
 
 
 _F2, _F3, _V = types.float64[:, ::1], types.float64[:, :, ::1], types.float64[::1]
@@ -126,23 +125,33 @@ _F2, _F3, _V = types.float64[:, ::1], types.float64[:, :, ::1], types.float64[::
 #: every plant and every family.
 _CHUNK_SIG = types.void(types.int64, types.int64, types.int64, _F2, types.int64, _F2, _F2,
                         *(types.FunctionType(s) for s in _pn.SIGS), _fused.LAW_TYPE, _F2, _F2, _F2,
-                        _F3, types.float64, types.int64, types.float64, _F3, _F3, _F3, _F3,
-                        types.int64[::1], types.int64)
+                        _F3, types.float64, types.int64, types.int64, types.int64, types.float64,
+                        _F3, _F3, _F3, _F3, types.int64[::1], types.int64)
 
 
 @nb.njit(cache=True)
-def _episode(b, k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project, law, G, Z, U,
-             R, dt, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
+def _episode(b, k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project, law, G, Z, C,
+             R, dt, kc, ks, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
     """Steps ``k0 .. k0 + nsteps - 1`` of episode b, in the order of the NumPy loop:
-    measure, check, control, saturate, derivative, log, RK4 with the command held, project."""
-    n = U.shape[1]
+    measure, check, sample the sensor (every ks steps), control (every kc steps, the
+    command held between), saturate, derivative, log, RK4 with the command held, project.
+
+    ``C[b]`` carries ``[previous applied command, held command, held measured q, qd]``
+    (4n) from one chunk to the next.
+    """
+    n = C.shape[1] // 4
     m = x.shape[1]
     if status[b] >= 0:
         return
     Pp = PP[min(b, PP.shape[0] - 1)]            # Bx is 1 or B
     Pc = PC[min(b, PC.shape[0] - 1)]
     ir = min(b, R.shape[1] - 1)
-    Gb, Zb, up = G[b], Z[b], U[b]               # up: the previous applied command (carried)
+    # Per-episode copies of what the steps write (the law's state Z, the carried
+    # C): rows of neighbouring episodes share cache lines, and writing them in
+    # place every step from several threads (false sharing) costs more than the
+    # steps.  Written back after the chunk.
+    Gb, Zb, Cb = G[b].copy(), Z[b].copy(), C[b].copy()
+    up, cmd, mq, mqd = Cb[0:n], Cb[n:2 * n], Cb[2 * n:3 * n], Cb[3 * n:4 * n]
     W = np.empty(nw)                            # robot-kernel workspace (shared by plant and law)
     S = np.empty(_fused.SCRATCH_PER_JOINT * n)  # the law's scratch
     xs = np.empty(m)
@@ -169,10 +178,17 @@ def _episode(b, k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, 
         if vmax > qd_bound:
             status[b] = 2 * k + 1
             break
-        t = k * dt
-        # Tick length as the NumPy steps compute it (t - t_prev; 0 at the first tick).
-        h = t - (k - 1) * dt if k > 0 else 0.0
-        law(t, h, q, qd, R[s, ir], Gb, Zb, Pc, mdh, W, S, u)
+        if k % ks == 0:
+            for i in range(n):
+                mq[i] = q[i]
+                mqd[i] = qd[i]
+        if k % kc == 0:
+            t = k * dt
+            # Tick length as the NumPy steps compute it (t - t_prev; 0 at the first tick).
+            h = t - (k - kc) * dt if k > 0 else 0.0
+            law(t, h, mq, mqd, R[s, ir], Gb, Zb, Pc, mdh, W, S, cmd)
+        for i in range(n):
+            u[i] = cmd[i]
         applied(Pp, u)
         rhs(Pp, mdh, xs, u, W, k1)
         bad = False
@@ -209,6 +225,10 @@ def _episode(b, k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, 
         project(Pp, xs)
     for j in range(m):
         x[b, j] = xs[j]
+    for j in range(Zb.shape[0]):
+        Z[b, j] = Zb[j]
+    for j in range(4 * n):
+        C[b, j] = Cb[j]
 
 
 _ENTRY = {}
@@ -303,8 +323,6 @@ def why_not(robot, family, params, plant, integrator, estimator, sched, controll
         return "disturbances"
     if energy_bound is not None:
         return "energy_bound"
-    if kc != 1 or ks != 1:
-        return "control / sensor rate below the plant rate"
     if sensor_delay or actuator_delay:
         return "sensor / actuator delay"
     if not hasattr(reference, "sample"):
@@ -333,7 +351,7 @@ SOA_MIN_B = 16
 
 
 def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, qd_bound, meta,
-        controller_robot=None, controller_inertials=None, layout="auto"):
+        controller_robot=None, controller_inertials=None, layout="auto", kc=1, ks=1):
     """Run the fused loop and return a RunLog (without reference / tool columns).
 
     Parameters
@@ -342,6 +360,9 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
         Initial state (rad or m, rad/s or m/s).
     B, N : int
         Episodes and plant steps; dt (s) the plant step.
+    kc, ks : int
+        Control and sensor periods in plant steps (the command and the
+        measurement are held in between, as in the NumPy loop).
     layout : {"auto", "episode", "soa"}
         The kernel: "episode" (one episode per thread, scalar code over the
         robot kernels and the family's compiled law), "soa" (episodes
@@ -391,7 +412,7 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     fields = tuple(family.__dict__["FUSED_REFERENCE"])
     custom_ref = family.__dict__.get("fused_reference")
     tl = plant.tlim if getattr(plant, "saturate", False) else np.full(n, np.inf)
-    use_soa = use_soa and plant.command_type == "torque" and np.ndim(tl) <= 1
+    use_soa = use_soa and plant.command_type == "torque" and np.ndim(tl) <= 1 and kc == ks == 1
     if use_soa:
         from armtrack.sim import _numba_soa
         PR = pack_plant(robot, plant.inertials, B, "plant.inertials")
@@ -408,6 +429,7 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
         chunk = _entry(_chunk, _CHUNK_SIG)
         funcs = tuple(_pointer(f, sg, "a fused plant function") for f, sg in zip(funcs, _pn.SIGS))
         law = _pointer(law, _fused.LAW_SIG, "FUSED_LAW")
+        Cc = np.ascontiguousarray(np.concatenate([U, np.zeros((B, 3 * n))], axis=1))
     CH = 512
     for k0 in range(0, N + 1, CH):
         ns = min(CH, N + 1 - k0)
@@ -421,7 +443,7 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
                                   share, cfric, ctype, Kp, Kd, tlim, rq, rqd, rqdd, dt, log_every,
                                   qd_bound, Lq, Lqd, Lqdd, Ltau, status)
         else:
-            chunk(k0, ns, N, x, mdh, PP, PC, *funcs, law, setup.G, setup.Z, U, R, dt, log_every,
+            chunk(k0, ns, N, x, mdh, PP, PC, *funcs, law, setup.G, setup.Z, Cc, R, dt, kc, ks, log_every,
                   qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
         if np.any(status >= 0):
             b = int(np.argmax(status >= 0))

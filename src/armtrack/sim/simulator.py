@@ -204,7 +204,7 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
         Save the log there when (and only when) the run succeeds.
     fast : "auto", True or False
         Use the fused Numba loop when the configuration allows it
-        (rigid-body or kinematic plant, RK4, single rate, no delays, disturbances or
+        (rigid-body or kinematic plant, RK4, no delays, disturbances or
         estimator, and a controller family whose compiled law implements
         every field of its Params: ``FUSED_LAW`` / ``FUSED_FIELDS``, see
         :mod:`armtrack._fused`; today every shipped family except the
@@ -299,7 +299,8 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
         raise InputError(f"fast=True but this configuration has no fused Numba path: {why}", path="fast")
     if use_fast:
         log = _numba.run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every,
-                         qd_bound, meta, controller_robot=c_robot, controller_inertials=controller_inertials)
+                         qd_bound, meta, controller_robot=c_robot, controller_inertials=controller_inertials,
+                         kc=kc, ks=ks)
     else:
         log = _run_numpy(robot, family, params, reference, plant, q0, qd0, B, N, dt, step_fn,
                          kc, ks, ke, estimator, sensor_delay, actuator_delay, sched, c_robot,
