@@ -200,3 +200,20 @@ def test_control_and_sensor_rates_below_the_plant_rate_match_numpy(puma, name, k
     assert a.meta["fast"] and not b.meta["fast"]
     for k in FIELDS:
         np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-8, err_msg=k)
+
+
+@pytest.mark.parametrize("name,ks", [("pd", 1), ("adrc", 3), ("joint_angle_compensation", 5)])
+def test_sensor_noise_is_the_same_on_both_paths_and_common_with_equal_seeds(puma, name, ks):
+    family = get_controller(name)
+    kw = dict(q0=np.stack([Q0P, Q0P, Q0P + 0.01]), plant=_plant(puma, family), log_every=4, log_tool=False,
+              sensor_rate=1e3 / ks, sensor_noise=(1e-3, np.linspace(0.01, 0.06, 6)), seed=[7, 7, 8])
+    a = simulate(puma, family, family.Params(), sine_ref(Q0P, 0.3, W), 1.2, fast=True, **kw)
+    b = simulate(puma, family, family.Params(), sine_ref(Q0P, 0.3, W), 1.2, fast=False, **kw)
+    assert a.meta["fast"] and not b.meta["fast"]
+    for k in FIELDS:
+        np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-9, err_msg=k)
+    # Equal seeds and initial states: the same noise, the same run, bit for bit (same path).
+    np.testing.assert_array_equal(a.tau[:, 0], a.tau[:, 1])
+    quiet = simulate(puma, family, family.Params(), sine_ref(Q0P, 0.3, W), 1.2, fast=True,
+                     **{**kw, "sensor_noise": None})
+    assert np.abs(quiet.tau[:, 0] - a.tau[:, 0]).max() > 1e-3      # the controller did see noise

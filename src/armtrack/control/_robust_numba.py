@@ -20,10 +20,12 @@ pid                Kp, Ki, Kd (n each), i_limit, gravity_comp  integral (n)
 sliding_mode       Lambda, KD, K (n each), phi                 --
 adaptive_robust    Lambda, KD, gamma (n each), sigma, phi,     rho (n)
                    rho_max
-adrc               omega_c, omega_o, b0 (n each)               z1, z2, z3,
-                                                               u_prev (n each)
+adrc               omega_c, omega_o, b0 (n each), b0 from the  z1, z2, z3,
+                   model (flag)                                u_prev, b0 (n
+                                                               each), started
 adrc_velocity      omega_c, omega_o, b0 (n each)               z1, z2,
-                                                               u_prev (n each)
+                                                               u_prev (n each),
+                                                               started
 joint_angle_comp.  Kc, Ki, Tv (n each), i_limit                integral (n)
 =================  ==========================================  ===============
 """
@@ -33,7 +35,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from armtrack.robot._dynamics_numba import _phys_gravity, _phys_rnea
+from armtrack.robot._dynamics_numba import _phys_gravity, _phys_mass, _phys_rnea
 
 __all__ = ["pid_law", "sliding_mode_law", "adaptive_robust_law", "adrc_law", "adrc_velocity_law",
            "joint_angle_compensation_law"]
@@ -105,37 +107,59 @@ def adaptive_robust_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
 
 @nb.njit(cache=True)
 def adrc_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
-    """Linear ADRC: forward-Euler ESO over ``h`` driven by the previous command, then the law."""
+    """Linear ADRC: forward-Euler ESO over ``h`` driven by the previous command, then the law.
+
+    At the first tick (``Z[5n]`` flags it) the observer starts at the
+    measurement and, when ``G[3n]`` asks for it, ``b0 = 1 / diag M(q)`` of the
+    model is taken there, as ``step`` does.
+    """
     n = q.shape[0]
-    for i in range(n):
-        wc, wo, b0 = G[i], G[n + i], G[2 * n + i]
-        z1, z2, z3 = Z[i], Z[n + i], Z[2 * n + i]
-        if h > 0.0:
+    if Z[5 * n] == 0.0:
+        Z[5 * n] = 1.0
+        if G[3 * n] != 0.0:
+            M = S[0:n * n].reshape((n, n))
+            _phys_mass(Pc, n, mdh, q, W, M)
+            for i in range(n):
+                Z[4 * n + i] = 1.0 / M[i, i]
+        else:
+            for i in range(n):
+                Z[4 * n + i] = G[2 * n + i]
+        for i in range(n):
+            Z[i], Z[n + i], Z[2 * n + i], Z[3 * n + i] = q[i], qd[i], 0.0, 0.0
+    else:
+        for i in range(n):
+            wo, b0 = G[n + i], Z[4 * n + i]
+            z1, z2, z3 = Z[i], Z[n + i], Z[2 * n + i]
             ey = q[i] - z1
-            z1n = z1 + h * (z2 + 3 * wo * ey)
-            z2n = z2 + h * (z3 + b0 * Z[3 * n + i] + 3 * wo ** 2 * ey)
-            z3n = z3 + h * (wo ** 3 * ey)
-            z1, z2, z3 = z1n, z2n, z3n
-            Z[i], Z[n + i], Z[2 * n + i] = z1, z2, z3
-        ui = (wc ** 2 * (r[i] - z1) + 2 * wc * (r[n + i] - z2) + r[2 * n + i] - z3) / b0
+            Z[i] = z1 + h * (z2 + 3 * wo * ey)
+            Z[n + i] = z2 + h * (z3 + b0 * Z[3 * n + i] + 3 * wo ** 2 * ey)
+            Z[2 * n + i] = z3 + h * (wo ** 3 * ey)
+    for i in range(n):
+        wc = G[i]
+        ui = (wc ** 2 * (r[i] - Z[i]) + 2 * wc * (r[n + i] - Z[n + i]) + r[2 * n + i] - Z[2 * n + i]) / Z[4 * n + i]
         Z[3 * n + i] = ui
         u[i] = ui
 
 
 @nb.njit(cache=True)
 def adrc_velocity_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
-    """First-order ADRC (velocity command): ESO on (q, f), then ``u = (wc (q_d - z1) + qd_d - z2) / b0``."""
+    """First-order ADRC (velocity command): ESO on (q, f), then ``u = (wc (q_d - z1) + qd_d - z2) / b0``.
+
+    The observer starts at the first measured q (``Z[3n]`` flags it).
+    """
     n = q.shape[0]
+    start = Z[3 * n] == 0.0
+    Z[3 * n] = 1.0
     for i in range(n):
         wc, wo, b0 = G[i], G[n + i], G[2 * n + i]
-        z1, z2 = Z[i], Z[n + i]
-        if h > 0.0:
+        if start:
+            Z[i], Z[n + i], Z[2 * n + i] = q[i], 0.0, 0.0
+        else:
+            z1, z2 = Z[i], Z[n + i]
             ey = q[i] - z1
-            z1n = z1 + h * (z2 + b0 * Z[2 * n + i] + 2 * wo * ey)
-            z2n = z2 + h * (wo ** 2 * ey)
-            z1, z2 = z1n, z2n
-            Z[i], Z[n + i] = z1, z2
-        ui = (wc * (r[i] - z1) + r[n + i] - z2) / b0
+            Z[i] = z1 + h * (z2 + b0 * Z[2 * n + i] + 2 * wo * ey)
+            Z[n + i] = z2 + h * (wo ** 2 * ey)
+        ui = (wc * (r[i] - Z[i]) + r[n + i] - Z[n + i]) / b0
         Z[2 * n + i] = ui
         u[i] = ui
 

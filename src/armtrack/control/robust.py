@@ -269,18 +269,14 @@ class ADRC(Controller):
 
     @staticmethod
     def fused_setup(params: ADRCParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
-        # The observer starts at the first measurement (q0, qd0: the fused loop has no
-        # sensor delay) and b0 defaults to 1 / diag M(q0) of the model, as in step().
+        # b0 given, or 1 / diag M(q) of the model at the first (measured) sample, taken
+        # inside the law as step() does; the observer starts there too.
         n = robot.n
-        if params.b0 is not None:
-            b0 = as_gain(params.b0, B, n, "b0")
-        else:
-            inr = _dyn.inertials_of(robot) if inertials is None else inertials
-            b0 = 1.0 / np.einsum("bii->bi", _dyn.mass_matrix(robot, q0, inertials=inr))
-        G = np.concatenate([as_gain(params.omega_c, B, n, "omega_c"),
-                            as_gain(params.omega_o, B, n, "omega_o"), b0], axis=1)
-        Z = np.concatenate([q0, qd0, np.zeros((B, 2 * n))], axis=1)
-        return FusedSetup(G, Z, False)
+        auto = params.b0 is None
+        b0 = np.zeros((B, n)) if auto else as_gain(params.b0, B, n, "b0")
+        G = np.concatenate([as_gain(params.omega_c, B, n, "omega_c"), as_gain(params.omega_o, B, n, "omega_o"),
+                            b0, np.full((B, 1), float(auto))], axis=1)
+        return FusedSetup(G, np.zeros((B, 5 * n + 1)), auto)
 
     @staticmethod
     def init(params: ADRCParams, robot, B, rng, inertials=None):
@@ -341,8 +337,7 @@ class ADRCVelocity(Controller):
         n = robot.n
         G = np.concatenate([as_gain(params.omega_c, B, n, "omega_c"), as_gain(params.omega_o, B, n, "omega_o"),
                             as_gain(1.0 if params.b0 is None else params.b0, B, n, "b0")], axis=1)
-        Z = np.concatenate([q0, np.zeros((B, 2 * n))], axis=1)   # observer starts at the first q
-        return FusedSetup(G, Z, False)
+        return FusedSetup(G, np.zeros((B, 3 * n + 1)), False)   # the observer starts in the law
 
     @staticmethod
     def init(params: ADRCParams, robot, B, rng, inertials=None):

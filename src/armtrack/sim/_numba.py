@@ -110,13 +110,13 @@ def pack_plant(robot, inertials, B: int, path: str = "inertials") -> np.ndarray:
 # ---------------------------------------------------------------------------
 @nb.njit(cache=True, parallel=True)
 def _chunk(k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project, law, G, Z, C,
-           R, dt, kc, ks, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
+           R, NZ, dt, kc, ks, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
     B = x.shape[0]
     for bb in nb.prange(B):
         # The episode body is a separate function so that no per-episode
         # scratch allocation can be hoisted out of the parallel loop.
         _episode(np.int64(bb), k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project,
-                 law, G, Z, C, R, dt, kc, ks, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
+                 law, G, Z, C, R, NZ, dt, kc, ks, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
 
 
 _F2, _F3, _V = types.float64[:, ::1], types.float64[:, :, ::1], types.float64[::1]
@@ -125,19 +125,20 @@ _F2, _F3, _V = types.float64[:, ::1], types.float64[:, :, ::1], types.float64[::
 #: every plant and every family.
 _CHUNK_SIG = types.void(types.int64, types.int64, types.int64, _F2, types.int64, _F2, _F2,
                         *(types.FunctionType(s) for s in _pn.SIGS), _fused.LAW_TYPE, _F2, _F2, _F2,
-                        _F3, types.float64, types.int64, types.int64, types.int64, types.float64,
+                        _F3, _F3, types.float64, types.int64, types.int64, types.int64, types.float64,
                         _F3, _F3, _F3, _F3, types.int64[::1], types.int64)
 
 
 @nb.njit(cache=True)
 def _episode(b, k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, project, law, G, Z, C,
-             R, dt, kc, ks, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
+             R, NZ, dt, kc, ks, log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw):
     """Steps ``k0 .. k0 + nsteps - 1`` of episode b, in the order of the NumPy loop:
     measure, check, sample the sensor (every ks steps), control (every kc steps, the
     command held between), saturate, derivative, log, RK4 with the command held, project.
 
     ``C[b]`` carries ``[previous applied command, held command, held measured q, qd]``
-    (4n) from one chunk to the next.
+    (4n) from one chunk to the next.  ``NZ`` (nsteps or 1, B or 1, 2n) is additive
+    measurement noise ``[dq, dqd]`` at the sensor ticks (zeros without noise).
     """
     n = C.shape[1] // 4
     m = x.shape[1]
@@ -146,6 +147,7 @@ def _episode(b, k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, 
     Pp = PP[min(b, PP.shape[0] - 1)]            # Bx is 1 or B
     Pc = PC[min(b, PC.shape[0] - 1)]
     ir = min(b, R.shape[1] - 1)
+    inz, lnz = min(b, NZ.shape[1] - 1), NZ.shape[0] - 1
     # Per-episode copies of what the steps write (the law's state Z, the carried
     # C): rows of neighbouring episodes share cache lines, and writing them in
     # place every step from several threads (false sharing) costs more than the
@@ -179,9 +181,10 @@ def _episode(b, k0, nsteps, N, x, mdh, PP, PC, rhs, outputs, measured, applied, 
             status[b] = 2 * k + 1
             break
         if k % ks == 0:
+            nzr = NZ[min(s, lnz), inz]
             for i in range(n):
-                mq[i] = q[i]
-                mqd[i] = qd[i]
+                mq[i] = q[i] + nzr[i]
+                mqd[i] = qd[i] + nzr[n + i]
         if k % kc == 0:
             t = k * dt
             # Tick length as the NumPy steps compute it (t - t_prev; 0 at the first tick).
@@ -351,7 +354,7 @@ SOA_MIN_B = 16
 
 
 def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, qd_bound, meta,
-        controller_robot=None, controller_inertials=None, layout="auto", kc=1, ks=1):
+        controller_robot=None, controller_inertials=None, layout="auto", kc=1, ks=1, noise=None):
     """Run the fused loop and return a RunLog (without reference / tool columns).
 
     Parameters
@@ -363,6 +366,8 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     kc, ks : int
         Control and sensor periods in plant steps (the command and the
         measurement are held in between, as in the NumPy loop).
+    noise : armtrack.sim.simulator.SensorNoise, optional
+        Measurement noise, drawn in the same blocks as the NumPy loop.
     layout : {"auto", "episode", "soa"}
         The kernel: "episode" (one episode per thread, scalar code over the
         robot kernels and the family's compiled law), "soa" (episodes
@@ -412,7 +417,8 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     fields = tuple(family.__dict__["FUSED_REFERENCE"])
     custom_ref = family.__dict__.get("fused_reference")
     tl = plant.tlim if getattr(plant, "saturate", False) else np.full(n, np.inf)
-    use_soa = use_soa and plant.command_type == "torque" and np.ndim(tl) <= 1 and kc == ks == 1
+    use_soa = (use_soa and plant.command_type == "torque" and np.ndim(tl) <= 1 and kc == ks == 1
+               and noise is None)
     if use_soa:
         from armtrack.sim import _numba_soa
         PR = pack_plant(robot, plant.inertials, B, "plant.inertials")
@@ -430,6 +436,7 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
         funcs = tuple(_pointer(f, sg, "a fused plant function") for f, sg in zip(funcs, _pn.SIGS))
         law = _pointer(law, _fused.LAW_SIG, "FUSED_LAW")
         Cc = np.ascontiguousarray(np.concatenate([U, np.zeros((B, 3 * n))], axis=1))
+        zeros_nz = np.zeros((1, 1, 2 * n))
     CH = 512
     for k0 in range(0, N + 1, CH):
         ns = min(CH, N + 1 - k0)
@@ -443,8 +450,9 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
                                   share, cfric, ctype, Kp, Kd, tlim, rq, rqd, rqdd, dt, log_every,
                                   qd_bound, Lq, Lqd, Lqdd, Ltau, status)
         else:
-            chunk(k0, ns, N, x, mdh, PP, PC, *funcs, law, setup.G, setup.Z, Cc, R, dt, kc, ks, log_every,
-                  qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
+            NZ = noise.block(k0, ns) if noise is not None else zeros_nz
+            chunk(k0, ns, N, x, mdh, PP, PC, *funcs, law, setup.G, setup.Z, Cc, R, NZ, dt, kc, ks,
+                  log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
         if np.any(status >= 0):
             b = int(np.argmax(status >= 0))
             k, kind = divmod(int(status[b]), 2)

@@ -156,7 +156,7 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
              sensor_delay: int = 0, actuator_delay: int = 0, disturbances=(),
              controller_robot=None, controller_inertials=None, seed=0, log_every: int = 1,
              qd_bound: float = 1e3, energy_bound: float | None = None, log_tool: bool = True,
-             run_dir=None, fast: str | bool = "auto", progress=None) -> RunLog:
+             run_dir=None, fast: str | bool = "auto", progress=None, sensor_noise=None) -> RunLog:
     """Simulate B closed-loop episodes in one set of arrays.
 
     Parameters
@@ -198,6 +198,13 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
         |qd| beyond this (rad/s or m/s) counts as divergence.
     energy_bound : float, optional
         Mechanical energy beyond this (J) counts as divergence (rigid plants).
+    sensor_noise : (sigma_q, sigma_qd), optional
+        Standard deviations (rad or m, rad/s or m/s; scalars or (n,)) of
+        white Gaussian noise added to the measured joint positions and
+        velocities at every sensor tick (the controller sees it; divergence
+        checks and the log use the true state).  Drawn from each episode's
+        sensor stream, so episodes with equal seeds get equal noise (common
+        random numbers, e.g. for finite differences across gains).
     log_tool : bool
         Compute tool position / RPY (after the run, vectorised).
     run_dir : path, optional
@@ -268,6 +275,8 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
     ctrl_rng = _batch_rng([s[1] for s in sub])
     est_rng = _batch_rng([s[3] for s in sub])
     sched = Schedule(disturbances, B, n, dt, plant.inertials, noise_rngs)
+    noise = None if sensor_noise is None else SensorNoise(sensor_noise, [np.random.default_rng(s[2]) for s in sub],
+                                                          n, ks)
     if sched.payloads and not isinstance(plant, RigidBodyPlant):
         raise InputError("payload changes need a rigid-body plant", path="disturbances")
     c_robot = robot if controller_robot is None else controller_robot
@@ -300,12 +309,12 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
     if use_fast:
         log = _numba.run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every,
                          qd_bound, meta, controller_robot=c_robot, controller_inertials=controller_inertials,
-                         kc=kc, ks=ks)
+                         kc=kc, ks=ks, noise=noise)
     else:
         log = _run_numpy(robot, family, params, reference, plant, q0, qd0, B, N, dt, step_fn,
                          kc, ks, ke, estimator, sensor_delay, actuator_delay, sched, c_robot,
                          controller_inertials, ctrl_rng, est_rng, log_every, qd_bound, energy_bound,
-                         meta, progress)
+                         meta, progress, noise)
     meta["fast"] = bool(use_fast)
     if progress is not None:
         progress(1.0)
@@ -342,6 +351,38 @@ class _RefTicks:
         return Reference(**kw)
 
 
+#: Plant steps per block of sensor-noise draws (both paths draw in these blocks).
+NOISE_BLOCK = 512
+
+
+class SensorNoise:
+    """White Gaussian measurement noise, drawn per episode in blocks of plant steps.
+
+    ``block(k0, ns)`` returns (ns, B, 2n) additive noise ``[dq, dqd]`` for
+    plant steps ``k0 .. k0 + ns - 1``, non-zero at sensor ticks
+    (``k % ks == 0``) only.  Each episode's generator is consumed tick after
+    tick, so the values do not depend on the block size (the fused and the
+    NumPy loop use the same blocks anyway).
+    """
+
+    def __init__(self, sigma, rngs, n, ks):
+        try:
+            sq, sqd = sigma
+        except (TypeError, ValueError):
+            raise InputError("expected sensor_noise = (sigma_q, sigma_qd)", path="sensor_noise") from None
+        sig = np.concatenate([np.broadcast_to(np.asarray(v, float), (n,)) for v in (sq, sqd)])
+        if not np.all(np.isfinite(sig)) or np.any(sig < 0):
+            raise InputError(f"expected standard deviations >= 0, got {sig}", path="sensor_noise")
+        self.sig, self.rngs, self.n, self.ks = sig, rngs, n, ks
+
+    def block(self, k0: int, ns: int) -> np.ndarray:
+        ticks = np.flatnonzero((k0 + np.arange(ns)) % self.ks == 0)
+        out = np.zeros((ns, len(self.rngs), 2 * self.n))
+        for b, g in enumerate(self.rngs):
+            out[ticks, b] = g.standard_normal((len(ticks), 2 * self.n)) * self.sig
+        return out
+
+
 def _diverged(msg, t, b, q, qd, extra=None):
     state = {"episode": int(b), "q": np.array(q[b]), "qd": np.array(qd[b])}
     if extra:
@@ -361,7 +402,7 @@ def _check(t, x, q, qd, qd_bound):
 
 def _run_numpy(robot, family, params, reference, plant, q0, qd0, B, N, dt, step_fn, kc, ks, ke,
                estimator, sensor_delay, actuator_delay, sched, c_robot, c_inertials, ctrl_rng,
-               est_rng, log_every, qd_bound, energy_bound, meta, progress=None) -> RunLog:
+               est_rng, log_every, qd_bound, energy_bound, meta, progress=None, noise=None) -> RunLog:
     n = robot.n
     cstate = family.init(params, c_robot, B, ctrl_rng, inertials=c_inertials)
     est_state = estimator.init(c_robot, B, est_rng) if estimator is not None else None
@@ -392,8 +433,13 @@ def _run_numpy(robot, family, params, reference, plant, q0, qd0, B, N, dt, step_
         if err is not None:
             raise err
         hist.append((q, qd))
+        if noise is not None and k % NOISE_BLOCK == 0:
+            nz = noise.block(k, min(NOISE_BLOCK, N + 1 - k))
         if k % ks == 0:
             mq, mqd = hist[0]
+            if noise is not None:
+                nk = nz[k % NOISE_BLOCK]
+                mq, mqd = mq + nk[:, :n], mqd + nk[:, n:]
             meas = Measurement(q=mq, qd=mqd)
         if estimator is not None and k % ke == 0:
             est, est_extra, est_state = estimator.step(est_state, t, meas)
