@@ -259,6 +259,72 @@ def _fig_ilc(curves, title):
 # ---------------------------------------------------------------------------
 # The run
 # ---------------------------------------------------------------------------
+def _gradient_tuner(evaluate, space, t_eval, t_plot, evals):
+    """Tune (Kp, Td) with batched central differences + Levenberg-Marquardt (armtrack.control.tuning).
+
+    The tuner works in the search space's unit-box coordinates (log or
+    linear per axis, as the CEM samples) and minimises the mean-square
+    spatial error over the 5 Hz samples (a smooth cost; the paper's score,
+    w_max, is a maximum and has no useful derivative).  Evaluation 1 is a
+    batched scan of 5 Kp values at mid Td, the start; then every
+    evaluation runs 5 lanes (centre and 4 differences).  Every lane's w_max
+    is recorded, so the curve counts simulated candidates like the paper's
+    iterations.
+    """
+    from armtrack.control.tuning import levenberg_marquardt
+    ie = np.searchsorted(t_plot, t_eval)
+    p_d = helix(t_eval)[0]
+    K = len(t_eval)
+    lanes_w = []
+
+    def residuals(U):
+        kp, td = space.to_gains(np.asarray(U, float))
+        out = evaluate(kp, td)
+        P = np.asarray(out["tool_pos"])[:, ie]
+        R = ((p_d[None] - P) * 1e3 / np.sqrt(K)).reshape(len(kp), -1)      # mm: sum(R^2) = mean |e|^2
+        w = np.asarray(out["w_max"], float)
+        R[~np.isfinite(w)] = np.inf
+        lanes_w.extend(np.where(np.isfinite(w), w, np.inf).tolist())
+        return R
+    t0 = time.perf_counter()
+    U0 = np.stack([np.linspace(0.1, 0.9, 5), np.full(5, 0.5)], axis=1)
+    R0 = residuals(U0)
+    c0 = np.where(np.all(np.isfinite(R0), axis=1), np.sum(R0 * R0, axis=1), np.inf)
+    res = levenberg_marquardt(residuals, U0[int(np.argmin(c0))], [0.0, 0.0], [1.0, 1.0], h=1e-3,
+                              max_evals=evals - 1)
+    wall = time.perf_counter() - t0
+    kp, td = space.to_gains(res.z[None])
+    w_best_run = np.minimum.accumulate(np.asarray(lanes_w))
+    final = evaluate(kp, td)
+    return {"method": "scan of 5 + Levenberg-Marquardt on the mean-square spatial error, 5 lanes per evaluation",
+            "evaluations": 1 + res.evaluations, "simulated_candidates": len(lanes_w),
+            "kp": float(kp[0]), "td": float(td[0]), "rms_error_mm": float(np.sqrt(res.cost)),
+            "max_error_m": float(np.asarray(final["w_max"])[0]),
+            "mean_abs_error_m": float(np.asarray(final["mean_abs"])[0]), "time_s": wall,
+            "best_mse_mm2_per_evaluation": [float(np.min(c0))] + res.history_best.tolist(),
+            "w_max_per_candidate": lanes_w, "best_w_max_per_candidate": w_best_run.tolist()}
+
+
+def _fig_tuner(cem, tuner, paper, title):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    it = np.arange(1, len(cem.best_w_max) + 1)
+    ax.semilogy(it, cem.best_w_max * 1e3, lw=2, label="CEM (iterative PD): best so far")
+    bw = np.asarray(tuner["best_w_max_per_candidate"])
+    ax.semilogy(np.arange(1, len(bw) + 1), bw * 1e3, lw=2, label="gradient tuner: best w_max so far")
+    ev = np.cumsum([5] * tuner["evaluations"])
+    ax.semilogy(ev, np.sqrt(tuner["best_mse_mm2_per_evaluation"]), "o--", ms=4,
+                label="gradient tuner: its RMS error (objective)")
+    ax.semilogy([r["iteration"] for r in paper], [r["max_error_m"] * 1e3 for r in paper], "k*", ms=10,
+                label="paper (Table 2)")
+    ax.set_xlabel("simulated candidates (iterations)")
+    ax.set_ylabel("error (mm)")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    return fig
+
+
 def _row(res, it):
     r = res.best_at(it)
     r.pop("candidate")
@@ -383,6 +449,12 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         "torque_saturated_fraction_best": float(np.mean(np.abs(rres.extra["tau"][rres.best_index[-1]])
                                                         >= robot.tlim - 1e-9))}
 
+    # ---- gradient tuner (issue 17): the same two gains in a handful of batched evaluations
+    prog(0.7, 1, "gradient tuner")
+    tuner_evals = 4 if quick else 10
+    results["tuner"] = {"kinematic": _gradient_tuner(ev, SPACES["kinematic"], t_eval, t_plot, tuner_evals),
+                        "rigid_body": _gradient_tuner(rev, SPACES["rigid_body"], t_eval, t_plot, tuner_evals)}
+
     # ---- ILC -------------------------------------------------------------
     prog(0.8, 1, "ILC")
     ilc, ilc_curves = _ilc_demo(robot, q0, duration, t_eval, 4 if quick else 10)
@@ -489,6 +561,26 @@ def _report(out_dir, results, kin_runs, rres, milestones, t_plot, t_eval, robot,
                "Best-so-far w_max (lines) and each candidate's w_max (dots), three candidate strategies.")
     rep.figure(_fig_wmax({"cem": rres}, "Rigid-body plant (computed torque)"), "fig4_wmax_rigid",
                "Rigid-body plant, CEM candidates.")
+    rep.heading("Tuning by gradients: the same two gains in a handful of evaluations")
+    tun = results["tuner"]
+    rep.paragraph("Batched central differences (5 lanes: the centre and Kp, Td up and down) and Levenberg-Marquardt "
+                  "in the search box, minimising the mean-square spatial error over the 51 samples; evaluation 1 "
+                  "is a batched scan of 5 Kp values. The paper's score, w_max, is a maximum over samples and has no "
+                  "useful derivative, so the tuner minimises the RMS error and we report both.")
+    rep.table(["plant", "method", "evaluations", "simulated candidates", "Kp", "Td", "RMS err (mm)",
+               "w_max (mm)", "mean (mm)", "time (s)"],
+              [[pk, "CEM (iterative PD)", "-", len(r.w_max), r.best_at(len(r.w_max))["kp"],
+                r.best_at(len(r.w_max))["td"], "-", r.best_at(len(r.w_max))["max_error_m"] * 1e3,
+                r.best_at(len(r.w_max))["mean_abs_error_m"] * 1e3, float(r.time_s[-1])]
+               for pk, r in (("kinematic", kin_runs["cem"]), ("rigid_body", rres))]
+              + [[pk, "gradient tuner", t["evaluations"], t["simulated_candidates"], t["kp"], t["td"],
+                  t["rms_error_mm"], t["max_error_m"] * 1e3, t["mean_abs_error_m"] * 1e3, t["time_s"]]
+                 for pk, t in tun.items()],
+              caption="Iterative PD (90 candidates, the paper's budget) beside the gradient tuner")
+    for pk, res in (("kinematic", kin_runs["cem"]), ("rigid_body", rres)):
+        rep.figure(_fig_tuner(res, tun[pk], PAPER_TABLE2, f"{pk.replace('_', '-')} plant: convergence"),
+                   f"fig_tuner_{pk}", "Best w_max so far against simulated candidates: CEM, the gradient tuner "
+                   "(every lane counted) and the paper's three milestones (MATLAB, its own plant).")
     p_d_plot = helix(t_plot)[0]
     for pk, res in (("kinematic", kin_runs["cem"]), ("rigid_body", rres)):
         last = int(res.best_index[-1])
