@@ -255,3 +255,46 @@ def test_estimate_errors():
     from armtrack.errors import NumericalError
     with pytest.raises(NumericalError, match="rank deficient"):
         ID.estimate(np.concatenate([Wb[..., :2], Wb[..., :1]], axis=-1), np.zeros((10, 2)))
+
+
+def test_pseudo_inertia_is_positive_definite_exactly_for_physical_links():
+    # A solid box (a, b, c) of mass m about its centre, shifted: J > 0.  A "rod" violating the
+    # triangle inequality (Ixx > Iyy + Izz) has an indefinite J even with positive eigenvalues of I.
+    m, a, b, c = 2.0, 0.3, 0.2, 0.1
+    Ic = m / 12 * np.diag([b * b + c * c, a * a + c * c, a * a + b * b])
+    com = np.array([0.1, -0.2, 0.05])
+    Io = Ic + m * (com @ com * np.eye(3) - np.outer(com, com))
+    phi = np.r_[m, m * com, Io[0, 0], Io[0, 1], Io[0, 2], Io[1, 1], Io[1, 2], Io[2, 2]]
+    J = ID.pseudo_inertia(phi)
+    # Sigma = int x x^T dm about the origin: for the box, m/12 diag(a^2, b^2, c^2) + m com com^T.
+    np.testing.assert_allclose(J[:3, :3], m / 12 * np.diag([a * a, b * b, c * c]) + m * np.outer(com, com),
+                               rtol=1e-12, atol=1e-15)
+    assert np.linalg.eigvalsh(J)[0] > 0
+    bad = phi.copy()
+    bad[4:10] = [1.0, 0, 0, 0.3, 0, 0.3]              # Ixx = 1 > Iyy + Izz = 0.6, at com = 0
+    bad[1:4] = 0.0
+    assert np.all(np.linalg.eigvalsh(bad[[4, 7, 9]] * np.eye(3)) > 0)
+    assert np.linalg.eigvalsh(ID.pseudo_inertia(bad))[0] < 0
+
+
+def test_physical_fit_is_consistent_and_fits_the_data_as_well(experiment):
+    robot, bp, ex1, ex2 = experiment
+    _, _, _, _, qm, taum = _measure(robot, ex1, 1, SIGMA_Q, SIGMA_TAU)
+    est = ID.identify(robot, bp, qm, taum, DT, method="butter", cutoff=5.0, trim=TRIM, weighting="joint")
+    # Prior: a CAD model 30 % off in every mass (the truth is not known to the fit).
+    prior = RG.pi_of(robot).reshape(3, 13).copy()
+    prior[:, :10] *= 1.3
+    fit = ID.physical_fit(bp, est, prior.reshape(-1))
+    assert fit.success and np.all(fit.min_eig > 0)
+    n = robot.n
+    P = fit.pi.reshape(n, 13)
+    assert np.all(P[:, 0] > 0) and np.all(P[:, 10:] >= 0)
+    # The truth is physical, so the constraint costs nothing the noise does not: the
+    # consistent parameters stay within the estimate's own uncertainty ...
+    assert fit.mahalanobis < 3 * np.sqrt(bp.n_base)
+    # ... and predict held-out torques as well as the unconstrained estimate.
+    q2, _, _, tau2, qm2, taum2 = _measure(robot, ex2, 2, SIGMA_Q, SIGMA_TAU)
+    qf, qdf, qddf = ID.joint_derivatives(qm2, DT, method="butter", cutoff=5.0)
+    sl = slice(TRIM, -TRIM)
+    rm = lambda pb: np.sqrt(np.mean((ID.predict_torque(robot, bp, pb, qf[sl], qdf[sl], qddf[sl]) - taum2[sl]) ** 2, 0))
+    np.testing.assert_allclose(rm(bp.project(fit.pi)), rm(est.pi_base), rtol=0.02)

@@ -816,3 +816,187 @@ def predict_torque(robot: Robot, base: BaseParameters, pi_base, q, qd, qdd) -> n
     if pi_base.shape != (base.n_base,):
         raise InputError(f"expected pi_base of shape ({base.n_base},), got {pi_base.shape}", path="pi_base")
     return base_regressor(robot, base, q, qd, qdd) @ pi_base
+
+
+# ---------------------------------------------------------------------------
+# Physically consistent full parameters
+# ---------------------------------------------------------------------------
+def pseudo_inertia(phi) -> np.ndarray:
+    """The 4 x 4 pseudo-inertia ``J = [[Sigma, h], [h^T, m]]`` of link parameters.
+
+    Parameters
+    ----------
+    phi : (..., 10) array_like
+        ``[m, h (3), Ixx, Ixy, Ixz, Iyy, Iyz, Izz]`` about the link-frame
+        origin (the first 10 of a link's 13 regressor parameters).
+
+    Returns
+    -------
+    (..., 4, 4) ndarray
+        ``Sigma = tr(I_o) / 2 * 1 - I_o`` (the second moment of the mass
+        distribution).  A link is physically consistent (positive mass, a
+        positive-definite inertia about the COM satisfying the triangle
+        inequalities) exactly when ``J`` is positive definite (Wensing, Kim &
+        Slotine 2017).
+    """
+    phi = np.asarray(phi, dtype=float)
+    m, h = phi[..., 0], phi[..., 1:4]
+    xx, xy, xz, yy, yz, zz = (phi[..., k] for k in range(4, 10))
+    I = np.stack([np.stack([xx, xy, xz], -1), np.stack([xy, yy, yz], -1), np.stack([xz, yz, zz], -1)], -2)
+    S = 0.5 * np.trace(I, axis1=-2, axis2=-1)[..., None, None] * np.eye(3) - I
+    J = np.zeros(phi.shape[:-1] + (4, 4))
+    J[..., :3, :3] = S
+    J[..., :3, 3] = h
+    J[..., 3, :3] = h
+    J[..., 3, 3] = m
+    return J
+
+
+def _phi_of_J(J):
+    S, h, m = J[..., :3, :3], J[..., :3, 3], J[..., 3, 3]
+    I = np.trace(S, axis1=-2, axis2=-1)[..., None, None] * np.eye(3) - S
+    return np.concatenate([m[..., None], h, I[..., 0, 0:3], I[..., 1, 1:3], I[..., 2, 2:3]], axis=-1)
+
+
+_TRIU = np.triu_indices(4, 1)
+
+
+def _log_cholesky(J):
+    """theta (n, 10): J = U U^T, U upper triangular, diag(U) = exp(theta[:4]), theta[4:] the rest."""
+    P = np.eye(4)[::-1]
+    L = np.linalg.cholesky(P @ J @ P)                  # P J P = L L^T  =>  J = (P L P)(P L P)^T
+    U = P @ L @ P
+    d = np.log(np.diagonal(U, axis1=-2, axis2=-1))
+    return np.concatenate([d, U[..., _TRIU[0], _TRIU[1]]], axis=-1)
+
+
+def _J_of_theta(th):
+    U = np.zeros(th.shape[:-1] + (4, 4))
+    i = np.arange(4)
+    U[..., i, i] = np.exp(th[..., :4])
+    U[..., _TRIU[0], _TRIU[1]] = th[..., 4:]
+    return U @ np.swapaxes(U, -1, -2)
+
+
+@dataclass(eq=False)
+class PhysicalFit:
+    """A physically consistent full parameter vector matching an estimate.
+
+    Attributes
+    ----------
+    pi : (13 n,) float
+        Standard parameters (ordering of :mod:`armtrack.robot.regressor`);
+        every link's pseudo-inertia positive definite, motor inertia and
+        friction non-negative.
+    mahalanobis : float
+        ``sqrt((K pi - pi_hat)^T cov^-1 (K pi - pi_hat))``: how far the
+        consistent parameters are from the unconstrained estimate in its own
+        standard deviations (about ``sqrt(b)`` is what noise alone gives).
+    min_eig : (n,) float
+        Smallest eigenvalue of each link's pseudo-inertia.
+    success : bool
+    message : str
+    """
+
+    pi: np.ndarray
+    mahalanobis: float
+    min_eig: np.ndarray
+    success: bool
+    message: str
+
+
+def physical_fit(base: BaseParameters, est: Estimate, prior_pi, prior_weight: float = 1.0,
+                 min_pseudo: float = 1e-10, max_nfev: int = 500) -> PhysicalFit:
+    """Physically consistent parameters closest to an estimate (log-Cholesky least squares).
+
+    Minimises, over full parameters ``pi`` with every link's pseudo-inertia
+    ``J = U U^T`` (U upper triangular with positive diagonal: the
+    log-Cholesky parameters of Rucker & Wensing 2022, so consistency holds by
+    construction and no constrained solver is needed) and motor inertia and
+    friction >= 0::
+
+        |C^-1 (K pi - pi_hat)|^2 + prior_weight^2 |(pi - pi_prior) / scale|^2
+
+    ``C C^T`` the estimate's covariance: the first term is the data misfit
+    (equal, up to a constant, to the weighted least-squares residual), the
+    second a weak Gaussian prior (a CAD model) with relative standard
+    deviation ``1 / prior_weight`` on every parameter (100 % by default): it
+    fixes the combinations the data cannot see and barely moves the ones it
+    can, whose standard deviations are orders of magnitude smaller.  (A much
+    smaller weight makes the problem ill-conditioned without changing the
+    identified combinations.)
+
+    Parameters
+    ----------
+    base : BaseParameters
+    est : Estimate
+    prior_pi : (13 n,) array_like
+        The starting / prior parameters (e.g. ``pi_of`` of the nominal model);
+        a link whose prior pseudo-inertia is not positive definite starts from
+        it plus ``min_pseudo`` times the identity.
+    prior_weight : float
+        Inverse relative standard deviation of the prior.
+    min_pseudo : float
+        Floor of the squared diagonal of U relative to the largest eigenvalue
+        of the link's prior pseudo-inertia: every fitted link is strictly
+        consistent, with a margin this small.
+    """
+    p = base.n_params
+    prior = np.asarray(prior_pi, dtype=float)
+    if prior.shape != (p,):
+        raise InputError(f"expected prior_pi of shape ({p},), got {prior.shape}", path="prior_pi")
+    n = p // N_PER_LINK
+    P = prior.reshape(n, N_PER_LINK)
+    J0 = pseudo_inertia(P[:, :10])
+    ev = np.linalg.eigvalsh(J0)[:, 0]
+    J0 = J0 + np.maximum(min_pseudo - ev, 0.0)[:, None, None] * np.eye(4)
+    th0 = _log_cholesky(J0)
+    # The log-diagonal of U is bounded below (a link may sit on the boundary of
+    # consistency, e.g. a prior that must lose inertia about one axis; without a
+    # floor the optimiser crawls towards exp(-inf)).
+    dmin = 0.5 * np.log(min_pseudo * np.linalg.eigvalsh(J0)[:, -1])
+    th0[:, :4] = np.maximum(th0[:, :4], dmin[:, None] + 1e-6)
+    x0 = np.concatenate([th0.reshape(-1), np.maximum(P[:, 10:], 0.0).reshape(-1)])
+    Cinv = np.linalg.inv(np.linalg.cholesky(est.cov + 1e-300 * np.eye(len(est.pi_base))))
+    scale = np.maximum(np.abs(prior), 1e-3 * max(float(np.max(np.abs(prior))), 1e-12))
+    A = np.vstack([Cinv @ base.K, prior_weight * np.diag(1.0 / scale)])
+    iu = np.arange(4)
+
+    def full(x):
+        J = _J_of_theta(x[:10 * n].reshape(n, 10))
+        out = np.empty((n, N_PER_LINK))
+        out[:, :10] = _phi_of_J(J)
+        out[:, 10:] = x[10 * n:].reshape(n, 3)
+        return out.reshape(-1)
+
+    def resid(x):
+        pi = full(x)
+        return np.concatenate([Cinv @ (base.K @ pi - est.pi_base), prior_weight * (pi - prior) / scale])
+
+    def jac(x):
+        # d pi / d x: per link, dJ = dU U^T + U dU^T for each of the 10 entries of U
+        # (times exp on the diagonal), mapped linearly to phi; friction and motor terms
+        # enter directly.
+        th = x[:10 * n].reshape(n, 10)
+        U = np.zeros((n, 4, 4))
+        U[:, iu, iu] = np.exp(th[:, :4])
+        U[:, _TRIU[0], _TRIU[1]] = th[:, 4:]
+        dU = np.zeros((n, 10, 4, 4))
+        dU[:, iu, iu, iu] = np.exp(th[:, :4])
+        dU[:, 4 + np.arange(6), _TRIU[0], _TRIU[1]] = 1.0
+        dJ = dU @ np.swapaxes(U, -1, -2)[:, None] + U[:, None] @ np.swapaxes(dU, -1, -2)
+        dphi = _phi_of_J(dJ)                                    # (n, 10 params, 10 phi)
+        D = np.zeros((n * N_PER_LINK, len(x)))
+        for i in range(n):                                      # n blocks (links), not a hot path
+            D[N_PER_LINK * i:N_PER_LINK * i + 10, 10 * i:10 * i + 10] = dphi[i].T
+            D[N_PER_LINK * i + 10 + np.arange(3), 10 * n + 3 * i + np.arange(3)] = 1.0
+        return A @ D
+    lo = np.concatenate([np.column_stack([np.repeat(dmin[:, None], 4, 1), np.full((n, 6), -np.inf)]).reshape(-1),
+                         np.zeros(3 * n)])
+    sol = scipy.optimize.least_squares(resid, x0, jac=jac, bounds=(lo, np.full(len(x0), np.inf)), method="trf",
+                                       x_scale="jac", max_nfev=max_nfev)
+    pi = full(sol.x)
+    d = Cinv @ (base.K @ pi - est.pi_base)
+    return PhysicalFit(pi=pi, mahalanobis=float(np.linalg.norm(d)),
+                       min_eig=np.linalg.eigvalsh(pseudo_inertia(pi.reshape(n, N_PER_LINK)[:, :10]))[:, 0],
+                       success=bool(sol.success), message=str(sol.message))
