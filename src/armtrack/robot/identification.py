@@ -693,20 +693,23 @@ def _tall_qr_r(M, chunk: int = 2048):
         return np.linalg.qr(np.vstack(Rs), mode="r")
 
 
-def _wls(Wb, tau, w):
-    """Weighted LS of stacked (T, n, b), (T, n) with per-joint weights w (n,).
+def _wls(Wb, tau, w, mask=None):
+    """Weighted LS of stacked (T, n, b), (T, n) with per-joint weights w (n,) and a row mask (T, n).
 
     One Householder QR of the augmented ``[A | y]`` (R factor only, no Q formed):
     ``R_aug = [[R, c], [0, rho]]`` gives ``x = R^-1 c`` and the residual norm ``|rho|``.
+    Masked-out rows (0) are zeroed, which removes them from the fit.
     """
     T, n, b = Wb.shape
-    dof = T * n - b
+    keep = np.ones((T, n)) if mask is None else np.asarray(mask, float)
+    rows = int(keep.sum())
+    dof = rows - b
     if dof <= 0:
-        raise InputError(f"expected more rows ({T * n}) than base parameters ({b})", path="tau")
-    sw = np.sqrt(w)
+        raise InputError(f"expected more rows ({rows}) than base parameters ({b})", path="tau")
+    sw = np.sqrt(w)[None, :] * keep
     M = np.empty((T, n, b + 1))
-    M[..., :b] = Wb * sw[None, :, None]
-    M[..., b] = tau * sw[None, :]
+    M[..., :b] = Wb * sw[..., None]
+    M[..., b] = tau * sw
     Ra = _tall_qr_r(M.reshape(-1, b + 1))
     R, c = Ra[:b, :b], Ra[:b, b]
     s = np.linalg.svd(R, compute_uv=False)
@@ -718,12 +721,13 @@ def _wls(Wb, tau, w):
     sigma2 = float(Ra[b, b] ** 2 / dof)
     Rinv = scipy.linalg.solve_triangular(R, np.eye(b))
     cov = sigma2 * (Rinv @ Rinv.T)
-    res = tau - Wb @ x
-    js = np.sqrt(np.sum(res * res, axis=0) / max(T - b / n, 1.0))
+    res = (tau - Wb @ x) * keep
+    kept = np.maximum(keep.sum(axis=0), 1.0)
+    js = np.sqrt(np.sum(res * res, axis=0) / np.maximum(kept - b / n, 1.0))
     return x, cov, sigma2, js, float(s[0] / s[-1]), dof
 
 
-def estimate(Wb, tau, weighting: str | None = None, weights=None) -> Estimate:
+def estimate(Wb, tau, weighting: str | None = None, weights=None, mask=None) -> Estimate:
     """Ordinary or weighted least squares of the base parameters.
 
     Parameters
@@ -739,6 +743,8 @@ def estimate(Wb, tau, weighting: str | None = None, weights=None) -> Estimate:
         residual variance, and the weighted fit.
     weights : (n,) array_like, optional
         Fixed per-joint weights, e.g. ``1 / sigma_j^2`` when the torque noise is known.
+    mask : (T, n) bool array_like, optional
+        Rows to use (default all).
 
     Returns
     -------
@@ -759,18 +765,19 @@ def estimate(Wb, tau, weighting: str | None = None, weights=None) -> Estimate:
     elif weighting in (None, "ols"):
         w = np.ones(n)
     elif weighting == "joint":
-        js = _wls(Wb, tau, np.ones(n))[3]
+        js = _wls(Wb, tau, np.ones(n), mask)[3]
         if np.any(js <= 0):
             raise NumericalError("a joint's residual is zero: weights 1 / sigma^2 undefined (noise-free data?)")
         w = 1.0 / js**2
     else:
         raise InputError(f"expected weighting None, 'ols' or 'joint', got {weighting!r}", path="weighting")
-    x, cov, s2, js, cond, dof = _wls(Wb, tau, w)
+    x, cov, s2, js, cond, dof = _wls(Wb, tau, w, mask)
     return Estimate(pi_base=x, cov=cov, sigma2=s2, joint_sigma=js, weights=w, cond=cond, dof=dof)
 
 
 def identify(robot: Robot, base: BaseParameters, q_meas, tau_meas, dt: float, method: str = "butter",
-             cutoff: float | None = None, trim: int = 0, weighting: str | None = "joint", **filt):
+             cutoff: float | None = None, trim: int = 0, weighting: str | None = "joint",
+             filter_torque: bool = False, min_speed: float = 0.0, **filt):
     """Estimate base parameters from measured positions and torques.
 
     Positions are filtered and differentiated by :func:`joint_derivatives`,
@@ -791,6 +798,12 @@ def identify(robot: Robot, base: BaseParameters, q_meas, tau_meas, dt: float, me
     trim : int
         Samples dropped at each end.
     weighting : {None, "ols", "joint"}
+    filter_torque : bool
+        Pass the torques through the same low-pass as the positions
+        ("parallel filtering", Gautier 1997).  Needed for closed-loop data:
+        the applied torque then carries the feedback's response to sensor
+        noise, high-frequency content whose accelerations the position
+        filter removes, which would bias the fit.
 
     Returns
     -------
@@ -802,12 +815,17 @@ def identify(robot: Robot, base: BaseParameters, q_meas, tau_meas, dt: float, me
         raise InputError(f"expected q_meas and tau_meas of the same shape, got {q_meas.shape} and "
                          f"{tau_meas.shape}", path="tau_meas")
     q, qd, qdd = joint_derivatives(q_meas, dt, method=method, cutoff=cutoff, **filt)
+    if filter_torque:
+        tau_meas = joint_derivatives(tau_meas, dt, method=method, cutoff=cutoff, **filt)[0]
     trim = int(trim)
     if trim < 0 or 2 * trim >= q.shape[0]:
         raise InputError(f"expected 0 <= trim < {q.shape[0] // 2}, got {trim}", path="trim")
     sl = slice(trim, q.shape[0] - trim)
     Wb = base_regressor(robot, base, q[sl], qd[sl], qdd[sl])
-    return estimate(Wb, tau_meas[sl], weighting=weighting)
+    if not (np.isfinite(min_speed) and min_speed >= 0):
+        raise InputError(f"expected min_speed >= 0, got {min_speed}", path="min_speed")
+    mask = np.abs(qd[sl]) >= min_speed if min_speed > 0 else None
+    return estimate(Wb, tau_meas[sl], weighting=weighting, mask=mask)
 
 
 def predict_torque(robot: Robot, base: BaseParameters, pi_base, q, qd, qdd) -> np.ndarray:
@@ -906,7 +924,7 @@ class PhysicalFit:
 
 
 def physical_fit(base: BaseParameters, est: Estimate, prior_pi, prior_weight: float = 1.0,
-                 min_pseudo: float = 1e-10, max_nfev: int = 500) -> PhysicalFit:
+                 min_pseudo: float = 1e-10, max_nfev: int = 400) -> PhysicalFit:
     """Physically consistent parameters closest to an estimate (log-Cholesky least squares).
 
     Minimises, over full parameters ``pi`` with every link's pseudo-inertia
@@ -993,8 +1011,9 @@ def physical_fit(base: BaseParameters, est: Estimate, prior_pi, prior_weight: fl
         return A @ D
     lo = np.concatenate([np.column_stack([np.repeat(dmin[:, None], 4, 1), np.full((n, 6), -np.inf)]).reshape(-1),
                          np.zeros(3 * n)])
-    sol = scipy.optimize.least_squares(resid, x0, jac=jac, bounds=(lo, np.full(len(x0), np.inf)), method="trf",
-                                       x_scale="jac", max_nfev=max_nfev)
+    with np.errstate(over="ignore", invalid="ignore"):       # trial steps may overflow exp: rejected
+        sol = scipy.optimize.least_squares(resid, x0, jac=jac, bounds=(lo, np.full(len(x0), np.inf)),
+                                           method="trf", x_scale="jac", max_nfev=max_nfev)
     pi = full(sol.x)
     d = Cinv @ (base.K @ pi - est.pi_base)
     return PhysicalFit(pi=pi, mahalanobis=float(np.linalg.norm(d)),
