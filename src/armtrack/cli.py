@@ -255,6 +255,42 @@ def ik(model, pose, deg, seed, starts):
         sys.exit(1)
 
 
+@cli.command(context_settings=CONTEXT)
+@click.option("--format", "fmt", type=click.Choice(["text", "markdown"]), default="text", show_default=True,
+              help="text: tables for the terminal; markdown: the README's schema section.")
+def schema(fmt):
+    """Print every scenario-file section and field: type, unit, default, valid names.
+
+    Generated from the code that checks scenario files; every valid name
+    (controllers, estimators, integrators, resamplers, disturbances,
+    references, targets, plants) is read from its registry.  A second
+    table lists the parameters of each registered name (* marks a gain).
+
+    \b
+    Examples:
+      armtrack schema
+      armtrack schema --format markdown
+    """
+    from armtrack.experiments import schema_doc
+
+    if fmt == "markdown":
+        click.echo(schema_doc.markdown(), nl=False)
+        return
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    console = Console(width=160)
+    for title, header, rows in (("scenario fields", schema_doc.FIELD_HEADER, schema_doc.field_rows()),
+                                ("parameters by type", schema_doc.PARAMETER_HEADER, schema_doc.parameter_rows())):
+        t = Table(title=title)
+        for c in header:
+            t.add_column(c, overflow="fold")
+        for r in rows:
+            t.add_row(*(escape(str(c)) for c in r))
+        console.print(t)
+
+
 # Commands defined next to the code they drive.  Each module exposes
 # ``COMMANDS``, a list of click commands; a module that is not there yet is
 # skipped, so the CLI grows with the package without one file owning it all.

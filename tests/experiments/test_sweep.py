@@ -141,11 +141,11 @@ def test_chunks_are_balanced_and_auto_batch_is_one_chunk_per_slot(tmp_path):
 @pytest.fixture
 def calls(monkeypatch):
     """Counts batched simulations and single runs of the sweeps run in this process."""
-    import armtrack.experiments.scenario as scenario_mod
+    import armtrack.experiments.metrics as metrics_mod
     import armtrack.experiments.sweep as sweep_mod
 
     n = {"batch": 0, "single": 0}
-    real_batch, real_run = scenario_mod.run_metrics_batch, sweep_mod.execute_run
+    real_batch, real_run = metrics_mod.run_metrics_batch, sweep_mod.execute_run
 
     def count_batch(*a, **k):
         n["batch"] += 1
@@ -155,7 +155,7 @@ def calls(monkeypatch):
         n["single"] += 1
         return real_run(*a, **k)
 
-    monkeypatch.setattr(scenario_mod, "run_metrics_batch", count_batch)
+    monkeypatch.setattr(metrics_mod, "run_metrics_batch", count_batch)
     monkeypatch.setattr(sweep_mod, "execute_run", count_run)
     return n
 

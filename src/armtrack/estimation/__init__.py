@@ -15,7 +15,6 @@ with ``reset(seed)``.
 
 from __future__ import annotations
 
-from ..errors import InputError
 from .base import (
     LOG_UNDERFLOW,
     Estimate,
@@ -23,7 +22,6 @@ from .base import (
     GaussianMeasurement,
     LogLikelihoodMeasurement,
     MeasurementModel,
-    Tracker,
     position_measurement,
     run_filter,
     weighted_mean_cov,
@@ -56,56 +54,9 @@ from .particle import (
     RegularizedPF,
     RegularizedPFParams,
 )
+from .registry import ESTIMATORS, get_estimator, make_params
 from .resampling import RESAMPLERS, effective_sample_size, get_resampler
-
-ESTIMATORS = {
-    "sir": BootstrapPF,
-    "regularized": RegularizedPF,
-    "auxiliary": AuxiliaryPF,
-    "gspf": GaussianSumPF,
-    "kf": KalmanFilter,
-    "ekf": ExtendedKalmanFilter,
-    "ukf": UnscentedKalmanFilter,
-}
-
-
-def get_estimator(name: str):
-    """Estimator family class by registry name.
-
-    Raises
-    ------
-    InputError
-        For an unknown name; the message lists the valid ones.
-    """
-    try:
-        return ESTIMATORS[name]
-    except (KeyError, TypeError):
-        raise InputError(
-            f"unknown estimator {name!r}; valid names: {', '.join(sorted(ESTIMATORS))}"
-        ) from None
-
-
-def make_params(name: str, motion, measurement, **options):
-    """Build the params dataclass of estimator ``name``.
-
-    Parameters
-    ----------
-    name : str
-        Registry name.
-    motion : LinearMotion
-    measurement : MeasurementModel
-    **options
-        Family-specific fields (``n_particles``, ``resampler``, ...).
-    """
-    cls = get_estimator(name).Params
-    try:
-        return cls(motion, measurement, **options)
-    except TypeError as exc:
-        import dataclasses
-
-        valid = [f.name for f in dataclasses.fields(cls) if f.init and f.name not in ("motion", "measurement")]
-        raise InputError(f"bad options for estimator {name!r} ({exc}); valid options: {', '.join(valid)}") from None
-
+from .tracker import Tracker
 
 __all__ = [
     "ESTIMATORS",

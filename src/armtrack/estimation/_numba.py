@@ -8,7 +8,7 @@ from the generator exactly as there:
   drawn in NumPy before the kernel runs;
 * ``noise="counter"``: one uint64 key per episode; the kernel computes normal
   ``j = n r + i`` of episode b from ``(key_b, j)`` alone (the counter-based
-  stream of :func:`armtrack.estimation.particle.counter_normals`, same
+  stream of :func:`armtrack.estimation.counter_noise.counter_normals`, same
   arithmetic), inside its parallel loop;
 
 then one uniform per resampled episode, in episode order.  So both paths give
@@ -45,7 +45,7 @@ from ..errors import InputError
 from ..sensing._likelihood_numba import stereo_loglik_one
 from .base import Estimate, GaussianMeasurement, draw_normal, draw_uniform, missing_rows, rng_subset
 from .motion import LinearMotion
-from .particle import ZIG_F, ZIG_K, ZIG_X, _ZIG_R, draw_keys, noise_factor
+from .counter_noise import ZIG_F, ZIG_K, ZIG_X, _ZIG_R, draw_keys, noise_factor
 
 __all__ = ["sir_step_numba", "CHUNK", "PARALLEL_MIN", "PARALLEL_MIN_THREADS"]
 

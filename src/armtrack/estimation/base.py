@@ -1,5 +1,6 @@
 """Interface of the estimation layer: estimates, measurement models, the
-estimator protocol, and a thin stateful shell.
+estimator protocol and :func:`run_filter` (the stateful shell :class:`Tracker`, which
+resolves registry names, is in :mod:`armtrack.estimation.tracker`).
 
 Every estimator family (``BootstrapPF``, ``KalmanFilter``, ...) is a class of
 static, pure functions over a frozen params dataclass and an explicit state::
@@ -36,7 +37,6 @@ __all__ = [
     "LogLikelihoodMeasurement",
     "position_measurement",
     "Estimator",
-    "Tracker",
     "run_filter",
     "weighted_mean_cov",
     "missing_rows",
@@ -410,54 +410,6 @@ def weighted_mean_cov(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndar
     xc = x - mean[:, None, :]
     cov = np.swapaxes(xc * w[:, :, None], 1, 2) @ xc
     return mean, 0.5 * (cov + np.swapaxes(cov, 1, 2))
-
-
-class Tracker:
-    """Stateful shell around a pure estimator, for interactive use.
-
-    Parameters
-    ----------
-    estimator : Estimator or str
-        A family class or a registry name (``"sir"``, ``"kf"``, ...).
-    params : dataclass
-        The family's params.
-    mean : array_like, shape (d,) or (B, d)
-        Prior mean at time 0.
-    cov : array_like, shape (d, d) or (B, d, d)
-        Prior covariance.
-    seed : int, optional
-        Seed for :meth:`reset`.
-
-    Examples
-    --------
-    >>> from armtrack.estimation import Tracker, PFParams, constant_velocity, position_measurement
-    >>> import numpy as np
-    >>> p = PFParams(constant_velocity(1 / 30, 1.0), position_measurement(0.002), n_particles=100)
-    >>> tr = Tracker("sir", p, np.zeros(6), np.eye(6) * 1e-4, seed=1)
-    >>> tr.step(np.zeros(3)).mean.shape
-    (1, 6)
-    """
-
-    def __init__(self, estimator, params, mean, cov, seed: int | None = None):
-        if isinstance(estimator, str):
-            from . import get_estimator
-
-            estimator = get_estimator(estimator)
-        self.estimator = estimator
-        self.params = params
-        self._mean = mean
-        self._cov = cov
-        self.reset(seed)
-
-    def reset(self, seed: int | None = None) -> None:
-        """Restart from the prior with a fresh generator seeded by ``seed``."""
-        self.rng = np.random.default_rng(seed)
-        self.state = self.estimator.init(self.params, self.rng, self._mean, self._cov)
-
-    def step(self, z: np.ndarray, R: np.ndarray | None = None) -> Estimate:
-        """Predict one step and update with ``z`` (B, m) (NaN rows: predict only)."""
-        est, self.state = self.estimator.step(self.params, self.state, z, self.rng, R)
-        return est
 
 
 def run_filter(estimator, params, rng: np.random.Generator, mean, cov, zs: np.ndarray, R=None):

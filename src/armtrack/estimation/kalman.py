@@ -26,6 +26,7 @@ __all__ = [
     "ExtendedKalmanFilter",
     "UnscentedKalmanFilter",
     "merwe_weights",
+    "linear_measurement_problem",
 ]
 
 
@@ -143,10 +144,17 @@ def _gain_update(m, P, zhat, Hx, Rb, z, miss, joseph: bool):
 
 
 class KalmanFilter:
-    """Linear Kalman filter (F, Q from the motion model; H, R from the sensor)."""
+    """Linear Kalman filter (F, Q from the motion model; H, R from the sensor).
+
+    It needs a *linear* measurement ``z = H x + v`` (a model with an ``H``
+    matrix, e.g. :class:`~armtrack.estimation.GaussianMeasurement`); for a
+    nonlinear one (stereo pixels) use the EKF or the UKF.
+    """
 
     name = "kf"
     Params = KalmanParams
+    #: The measurement model must be linear (have ``H``): see :func:`linear_measurement_problem`.
+    needs_linear_measurement = True
 
     @staticmethod
     def init(params: KalmanParams, rng, mean, cov, batch: int | None = None) -> GaussianState:
@@ -183,6 +191,19 @@ class KalmanFilter:
     @staticmethod
     def estimate(params, state: GaussianState) -> Estimate:
         return Estimate(state.mean, state.cov)
+
+
+def linear_measurement_problem(family, measurement) -> str | None:
+    """Why ``family`` cannot use ``measurement`` (None if it can).
+
+    A family with ``needs_linear_measurement`` (the linear KF) needs a model
+    with an ``H`` matrix; the others take any model their params accept.
+    """
+    if not getattr(family, "needs_linear_measurement", False) or hasattr(measurement, "H"):
+        return None
+    return (f"the linear Kalman filter '{getattr(family, 'name', family)}' needs a linear measurement z = H x + v, "
+            f"and {type(measurement).__name__} is not linear in the state; use 'ekf' (linearized) or "
+            "'ukf' (unscented) instead")
 
 
 class ExtendedKalmanFilter:

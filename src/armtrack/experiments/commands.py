@@ -92,7 +92,7 @@ def run(scenario, out, quiet):
       armtrack run scenarios/seed002_ct.toml --out runs/ct
       armtrack run runs/ct/scenario.resolved.toml --out runs/ct_again
     """
-    from armtrack.experiments.scenario import run_scenario
+    from armtrack.experiments.run import run_scenario
 
     prog, _ = _progress_factory(quiet)
     if prog is None:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from armtrack.experiments.metrics import error_series
 from armtrack.report.html import Report
 
 
@@ -19,22 +20,32 @@ def _plt():
 
 
 def write_run_report(out: Path, sc, log, met: dict, episode: int = 0, verification: dict | None = None) -> Path:
-    """Figures: per-axis tracking, error norm, joint angles, velocities and commands."""
-    from armtrack.experiments.scenario import error_series
+    """Figures: per-axis tracking, error norm, joint angles, velocities and commands.
 
+    Parameters
+    ----------
+    out : the run folder
+    sc : Scenario (:func:`armtrack.experiments.build.build`)
+    log : RunLog
+    met : dict of the run's metrics
+    episode : int
+        The episode drawn.
+    verification : dict, optional
+        ``verification.json`` of the run.
+    """
     plt = _plt()
     spec = sc.spec
-    rep = Report(out, f"armtrack run: {spec['name']}")
-    if spec.get("reference") is not None:
-        what = f"reference {spec['reference']['type']} ({spec['reference']['space']} space)"
+    rep = Report(out, f"armtrack run: {spec.name}")
+    if spec.reference is not None:
+        what = f"reference {spec.reference.type} ({spec.reference.space} space)"
     else:
-        cam = spec["camera"]
-        what = (f"moving target {spec['target']['type']} seen by a stereo camera ({cam['fps']:g} fps, "
-                f"{cam['sigma_px']:g} px noise, {cam['latency_frames']} frames latency) · estimator "
-                f"{spec['estimator']['type']}" + (" + prediction" if spec["estimator"]["predict"] else ""))
-    rep.paragraph(f"robot {spec['robot']['model']} · plant {spec['plant']['type']} · controller "
-                  f"{spec['controller']['type']} · {what} · {spec['duration']:g} s at dt = {spec['dt']:g} s · "
-                  f"{sc.B} episode(s) · seed {spec['seed']}")
+        cam = spec.camera
+        what = (f"moving target {spec.target.type} seen by a stereo camera ({cam.fps:g} fps, "
+                f"{cam.sigma_px:g} px noise, {cam.latency_frames} frames latency) · estimator "
+                f"{spec.estimator.type}" + (" + prediction" if spec.estimator.predict else ""))
+    rep.paragraph(f"robot {spec.robot.model} · plant {spec.plant.type} · controller "
+                  f"{spec.controller.type} · {what} · {spec.duration:g} s at dt = {spec.dt:g} s · "
+                  f"{sc.B} episode(s) · seed {spec.seed}")
     rows = [[k, v] for k, v in met.items()]
     rep.heading("Metrics")
     rep.table(["metric", "value"], rows, caption=f"error unit: {met.get('unit')}; means over episodes")
@@ -76,10 +87,10 @@ def write_run_report(out: Path, sc, log, met: dict, episode: int = 0, verificati
             ax[-1].set_xlabel("capture time [s]")
             inside = float(np.mean(np.abs(err) <= 2 * sd))
             rep.figure(fig, "estimator_error", f"Estimator error with its ±2σ band ({100 * inside:.0f} % of "
-                                               f"samples inside; {spec['estimator']['type']})")
+                                               f"samples inside; {spec.estimator.type})")
     fig, ax = plt.subplots(figsize=(8, 3))
     ax.semilogy(t, np.maximum(en[:, b], 1e-12))
-    ax.axhline(spec["metrics"]["threshold"], color="k", ls=":", label="threshold")
+    ax.axhline(spec.metrics.threshold, color="k", ls=":", label="threshold")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"|e| [{unit}]")
     ax.legend()

@@ -13,17 +13,25 @@
 
 Times are compared on the plant grid: an event at ``t`` acts from the first
 step ``k`` with ``k dt >= t`` (to 1e-9 dt).
+
+:data:`DISTURBANCES` is the registry of the names a scenario file uses
+(``[[disturbances]] type = "payload_step"``): each entry gives the event
+class, the fields the file may set (kind, unit, required, default, and
+whether the value may differ between the episodes of one batched run) and
+the builder from those values to the event.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable, Mapping
 
 import numpy as np
 
 from armtrack.errors import InputError
 
-__all__ = ["PayloadStep", "ForceStep", "ForceImpulse", "TorqueNoise", "Schedule"]
+__all__ = ["PayloadStep", "ForceStep", "ForceImpulse", "TorqueNoise", "Schedule", "DisturbanceField",
+           "DisturbanceKind", "DISTURBANCES", "get_disturbance"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,6 +60,114 @@ class TorqueNoise:
     std: object
     t_on: float = 0.0
     t_off: float = np.inf
+
+
+@dataclass(frozen=True)
+class DisturbanceField:
+    """One field of a disturbance as a scenario file gives it.
+
+    Attributes
+    ----------
+    name : str
+        The TOML key (and the event's attribute).
+    kind : str
+        What the value is: ``"time"`` (a number >= 0, s), ``"time_or_inf"``
+        (>= 0 or ``inf``), ``"amount"`` (a number >= 0), ``"per_joint"``
+        (a number >= 0 or one per joint), ``"vector3"`` (3 numbers),
+        ``"wrench"`` (6 numbers ``[f; m]`` or an impulse ``[f dt; m dt]``).
+    unit : str
+    required : bool
+    default : object
+        The value used when the file leaves the field out (None: required).
+    episode_shape : tuple or None
+        The per-episode shape when the value may differ between the episodes
+        of one batched simulation (``"n"`` stands for the joint count); None
+        when it is shared by all episodes (times).
+    doc : str
+    """
+
+    name: str
+    kind: str
+    unit: str
+    required: bool = False
+    default: object = None
+    episode_shape: tuple | None = None
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class DisturbanceKind:
+    """A registered disturbance: its event class, fields and builder.
+
+    ``build(values)`` turns the file's values (a mapping of field name to
+    value, only the fields given) into the event.
+    """
+
+    name: str
+    cls: type
+    fields: tuple
+    build: Callable[[Mapping], object]
+    doc: str = ""
+
+    def field(self, name: str) -> DisturbanceField | None:
+        """The field called ``name`` (None if this kind has none)."""
+        return next((f for f in self.fields if f.name == name), None)
+
+    @property
+    def required(self) -> tuple:
+        return tuple(f.name for f in self.fields if f.required)
+
+
+def _payload_step(e):
+    return PayloadStep(e["t"], e["mass"], tuple(e.get("com", (0.0, 0.0, 0.0))))
+
+
+def _force_step(e):
+    return ForceStep(e["t_on"], np.asarray(e["wrench"]), e.get("t_off", np.inf))
+
+
+def _force_impulse(e):
+    return ForceImpulse(e["t"], np.asarray(e["impulse"]))
+
+
+def _torque_noise(e):
+    return TorqueNoise(np.asarray(e["std"], float), e.get("t_on", 0.0), e.get("t_off", np.inf))
+
+
+_F = DisturbanceField
+
+#: Disturbances by scenario name, in the order error messages list them.
+DISTURBANCES = {k.name: k for k in (
+    DisturbanceKind("payload_step", PayloadStep, (
+        _F("t", "time", "s", True, doc="from this time on"),
+        _F("mass", "amount", "kg", True, episode_shape=(), doc="payload at the tool (replaces any earlier one)"),
+        _F("com", "vector3", "m", default=(0.0, 0.0, 0.0), doc="payload centre of mass in the tool frame")),
+        _payload_step, "a payload at the tool from time t"),
+    DisturbanceKind("force_step", ForceStep, (
+        _F("t_on", "time", "s", True),
+        _F("wrench", "wrench", "N, N m", True, episode_shape=(6,), doc="[f; m] at the tool, world axes"),
+        _F("t_off", "time_or_inf", "s", default=np.inf)),
+        _force_step, "a constant tool wrench on [t_on, t_off)"),
+    DisturbanceKind("force_impulse", ForceImpulse, (
+        _F("t", "time", "s", True),
+        _F("impulse", "wrench", "N s, N m s", True, episode_shape=(6,), doc="delivered over one plant step")),
+        _force_impulse, "a wrench impulse over the plant step containing t"),
+    DisturbanceKind("torque_noise", TorqueNoise, (
+        _F("std", "per_joint", "N m", True, episode_shape=("n",), doc="white joint-torque noise, per step"),
+        _F("t_on", "time", "s", default=0.0),
+        _F("t_off", "time_or_inf", "s", default=np.inf)),
+        _torque_noise, "white joint-torque noise on [t_on, t_off)"),
+)}
+del _F
+
+
+def get_disturbance(name: str) -> DisturbanceKind:
+    """The disturbance registered as ``name`` (raises InputError listing the valid names)."""
+    try:
+        return DISTURBANCES[name]
+    except (KeyError, TypeError):
+        raise InputError(f"unknown disturbance {name!r}; valid names: {', '.join(DISTURBANCES)}",
+                         path="disturbances") from None
 
 
 def _wrench(w, B, name):

@@ -23,7 +23,7 @@ from armtrack.errors import InputError
 from armtrack.robot import kinematics as kin
 from armtrack.robot import dynamics as _dyn
 
-__all__ = ["PlantEnv", "RigidBodyPlant", "KinematicPlant"]
+__all__ = ["PlantEnv", "RigidBodyPlant", "KinematicPlant", "PLANTS"]
 
 
 @dataclass(eq=False)
@@ -135,11 +135,14 @@ class KinematicPlant:
         Joint velocity limits; default ``robot.vlim`` (inf = none).
     """
 
+    #: The servo orders each command supports.
+    ORDERS = {"position": (1, 2), "velocity": (0, 1)}
+
     def __init__(self, robot, command: str = "position", order: int = 1, time_constant=0.05,
                  wn=30.0, zeta=1.0, vlim=None):
-        if command not in ("position", "velocity"):
+        if command not in self.ORDERS:
             raise InputError(f"expected command 'position' or 'velocity', got {command!r}", path="command")
-        ok = {"position": (1, 2), "velocity": (0, 1)}[command]
+        ok = self.ORDERS[command]
         if order not in ok:
             raise InputError(f"a {command}-commanded servo supports order {ok}, got {order!r}",
                              path="order")
@@ -199,6 +202,10 @@ class KinematicPlant:
             x = x.copy()
             x[:, self.n:] = np.clip(x[:, self.n:], -self.vlim, self.vlim)
         return x
+
+
+#: Plants by scenario name (``[plant] type = "rigid_body"``); the first is the default.
+PLANTS = {"rigid_body": RigidBodyPlant, "kinematic": KinematicPlant}
 
 
 def _rb_qq(self, x, u_prev):
