@@ -299,6 +299,7 @@ _COMMAND_MODULES = (
     "armtrack.export.commands",
     "armtrack.report.commands",
     "armtrack.experiments.commands",
+    "armtrack.experiments.identify_commands",
 )
 
 

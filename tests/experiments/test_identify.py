@@ -75,3 +75,15 @@ def test_bad_scenarios_name_the_field(tmp_path, text, path):
     with pytest.raises(InputError) as e:
         load_identify_spec(f)
     assert e.value.path == path and str(f) in str(e.value)
+
+
+def test_cli_refuses_a_run_scenario_with_exit_2_and_no_traceback(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+    scen = Path(__file__).resolve().parents[2] / "scenarios" / "ur5_circle.toml"
+    p = subprocess.run([sys.executable, "-m", "armtrack.cli", "identify", str(scen), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr and "unknown section" in p.stderr and "ur5_circle.toml" in p.stderr
+    assert not (tmp_path / "o").exists()
