@@ -33,7 +33,7 @@ from armtrack.errors import InputError
 
 __all__ = [
     "Reference", "Measurement", "Controller", "ControllerShell", "CommandType",
-    "register", "get_controller", "registered_controllers", "as_gain", "gain_rows",
+    "register", "get_controller", "registered_controllers", "as_gain", "gain_rows", "gain",
 ]
 
 CommandType = Literal["torque", "position", "velocity"]
@@ -105,6 +105,16 @@ def as_gain(value, B: int, n: int, name: str = "gain") -> np.ndarray:
     if not np.all(np.isfinite(out)):
         raise InputError("expected finite numbers", path=name)
     return out
+
+
+def gain(default):
+    """A Params field that is a gain: a scalar, one value per joint (or task row), or (B, n).
+
+    ``Kp: object = gain(100.0)`` declares it (field metadata ``{"gain": True}``):
+    scenario files then accept a number or an array for it, and a sweep may
+    give every episode of one batched simulation its own value.
+    """
+    return field(default=default, metadata={"gain": True})
 
 
 def gain_rows(params, names, B: int, n: int, scalars=()) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 
 from armtrack._fused import FusedSetup
 from armtrack.control import _basic_numba
-from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain_rows, register
+from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain, gain_rows, register
 from armtrack.robot import dynamics as _dyn
 
 __all__ = ["PD", "PDParams", "ComputedTorque", "ComputedTorqueParams", "JointControllerState"]
@@ -47,8 +47,8 @@ def _errors(meas: Measurement, ref: Reference):
 class PDParams:
     """Joint PD gains (N m / rad, N m s / rad) and whether to add g(q)."""
 
-    Kp: object = 100.0
-    Kd: object = 20.0
+    Kp: object = gain(100.0)
+    Kd: object = gain(20.0)
     gravity_comp: bool = True
 
 
@@ -89,8 +89,8 @@ class PD(Controller):
 class ComputedTorqueParams:
     """Outer-loop gains of computed torque; ``friction_comp`` adds the model's friction."""
 
-    Kp: object = 100.0
-    Kd: object = 20.0
+    Kp: object = gain(100.0)
+    Kd: object = gain(20.0)
     friction_comp: bool = False
 
 

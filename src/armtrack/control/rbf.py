@@ -37,7 +37,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from armtrack.control.base import Controller, Measurement, Reference, as_gain, register
+from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain, register
 from armtrack.control.task_space import (_check_rows, _jt, _mv, reference_task, sgn, task_dynamics,
                                          task_kinematics)
 from armtrack.errors import InputError
@@ -116,9 +116,9 @@ class RBFTaskSpaceParams:
         Damped inverse of J in the nominal model.
     """
 
-    Lam: object = 15.0
-    K: object = 30.0
-    Ks: object = 0.5
+    Lam: object = gain(15.0)
+    K: object = gain(30.0)
+    Ks: object = gain(0.5)
     smooth_eps: float | None = None
     gamma_D: object = 2.0
     gamma_C: object = 0.5

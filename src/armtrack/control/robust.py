@@ -21,7 +21,7 @@ import numpy as np
 
 from armtrack._fused import FusedSetup
 from armtrack.control import _robust_numba
-from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain_rows, register
+from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain, gain_rows, register
 from armtrack.robot import dynamics as _dyn
 
 __all__ = ["PID", "PIDParams", "SlidingMode", "SlidingModeParams", "ADRC", "ADRCParams",
@@ -60,9 +60,9 @@ class _JointState:
 class PIDParams:
     """``tau = Kp e + Ki ∫e + Kd ė [+ g(q)]``; the integral is clamped to ±i_limit (anti-windup)."""
 
-    Kp: object = 100.0
-    Ki: object = 10.0
-    Kd: object = 20.0
+    Kp: object = gain(100.0)
+    Ki: object = gain(10.0)
+    Kd: object = gain(20.0)
     i_limit: float = np.inf
     gravity_comp: bool = True
 
@@ -113,9 +113,9 @@ class SlidingModeParams:
     discontinuous ``sign(s)``.
     """
 
-    Lambda: object = 10.0
-    KD: object = 20.0
-    K: object = 5.0
+    Lambda: object = gain(10.0)
+    KD: object = gain(20.0)
+    K: object = gain(5.0)
     phi: float = 0.05
 
 
@@ -182,10 +182,10 @@ class AdaptiveRobustParams:
     ``phi`` the boundary layer.
     """
 
-    Lambda: object = 10.0
-    KD: object = 20.0
-    rho0: object = 0.0
-    gamma: object = 50.0
+    Lambda: object = gain(10.0)
+    KD: object = gain(20.0)
+    rho0: object = gain(0.0)
+    gamma: object = gain(50.0)
     sigma: float = 0.01
     phi: float = 0.05
     rho_max: float = 1e3
@@ -251,9 +251,9 @@ class ADRCParams:
     model's mass matrix at the first sample when ``None``.
     """
 
-    omega_c: object = 20.0
-    omega_o: object = 80.0
-    b0: object = None
+    omega_c: object = gain(20.0)
+    omega_o: object = gain(80.0)
+    b0: object = gain(None)
 
 
 @register("adrc")
@@ -374,9 +374,9 @@ class JointAngleCompensationParams:
     the same time constant.
     """
 
-    Kc: object = 1.0
-    Ki: object = 2.0
-    Tv: object = 0.0
+    Kc: object = gain(1.0)
+    Ki: object = gain(2.0)
+    Tv: object = gain(0.0)
     i_limit: float = 0.5
 
 

@@ -39,7 +39,7 @@ import numpy as np
 
 from armtrack._fused import FusedSetup
 from armtrack.control import _task_numba
-from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain_rows, register
+from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain, gain_rows, register
 from armtrack.errors import InputError
 from armtrack.robot import kinematics as kin
 from armtrack.robot import dynamics as _dyn
@@ -176,8 +176,8 @@ class TaskPDParams:
         law is a pure PD on the error.
     """
 
-    Kp: object = 100.0
-    Td: object = 0.0
+    Kp: object = gain(100.0)
+    Td: object = gain(0.0)
     period: float = 1e-3
     damping: float = 1e-3
     feedforward: bool = True
@@ -264,8 +264,8 @@ class ResolvedAccelerationParams:
         Add the model's joint friction to the torque.
     """
 
-    Kp: object = 400.0
-    Td: object = 40.0
+    Kp: object = gain(400.0)
+    Td: object = gain(40.0)
     damping: float = 1e-3
     friction_comp: bool = False
 

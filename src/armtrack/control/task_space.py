@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from armtrack.control.base import Controller, Measurement, Reference, as_gain, register
+from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain, register
 from armtrack.errors import InputError, NumericalError, SingularityError
 from armtrack.robot import dynamics as _D
 from armtrack.robot import kinematics as _kin
@@ -343,12 +343,12 @@ class TaskSpaceCTParams:
         Damped least-squares inverse of J instead of a singularity error.
     """
 
-    Kp: object = 30.0
-    Kd: object = 30.0
+    Kp: object = gain(30.0)
+    Kd: object = gain(30.0)
     form: str = "paper"
-    Lam: object = 15.0
-    K: object = 30.0
-    Ks: object = 0.0
+    Lam: object = gain(15.0)
+    K: object = gain(30.0)
+    Ks: object = gain(0.0)
     smooth_eps: float | None = None
     rows: tuple = (0, 1)
     damping: float | None = None
