@@ -41,16 +41,20 @@ __all__ = ["pid_law", "sliding_mode_law", "adaptive_robust_law", "adrc_law", "ad
            "joint_angle_compensation_law"]
 
 
+@nb.njit(cache=True, inline="always")
+def _clamped_integral(Z, i, e, h, lim):
+    """Advance the integral of joint i by ``e h`` and clamp it to ``±lim`` (anti-windup); return it."""
+    Z[i] = min(max(Z[i] + e * h, -lim), lim)
+    return Z[i]
+
+
 @nb.njit(cache=True)
 def pid_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
     """``u = Kp e + Ki clip(∫e) + Kd ė [+ g(q)]``, the integral advanced by ``h`` first."""
     n = q.shape[0]
-    lim = G[3 * n]
     for i in range(n):
         e = r[i] - q[i]
-        z = Z[i] + e * h
-        Z[i] = min(max(z, -lim), lim)
-        u[i] = G[i] * e + G[n + i] * Z[i] + G[2 * n + i] * (r[n + i] - qd[i])
+        u[i] = G[i] * e + G[n + i] * _clamped_integral(Z, i, e, h, G[3 * n]) + G[2 * n + i] * (r[n + i] - qd[i])
     if G[3 * n + 1] != 0.0:
         g = S[0:n]
         _phys_gravity(Pc, n, mdh, q, W, g)
@@ -168,12 +172,9 @@ def adrc_velocity_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
 def joint_angle_compensation_law(t, h, q, qd, r, G, Z, Pc, mdh, W, S, u):
     """Position command ``q_d + Kc e + Ki clip(∫e) + Tv qd_d``."""
     n = q.shape[0]
-    lim = G[3 * n]
     for i in range(n):
         e = r[i] - q[i]
-        z = Z[i] + e * h
-        Z[i] = min(max(z, -lim), lim)
-        u[i] = r[i] + G[i] * e + G[n + i] * Z[i] + G[2 * n + i] * r[n + i]
+        u[i] = r[i] + G[i] * e + G[n + i] * _clamped_integral(Z, i, e, h, G[3 * n]) + G[2 * n + i] * r[n + i]
 
 
 # The laws call robot/_dynamics_numba's kernels: recompile when that file changes.
