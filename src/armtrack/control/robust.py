@@ -274,8 +274,8 @@ class ADRC(Controller):
         n = robot.n
         auto = params.b0 is None
         b0 = np.zeros((B, n)) if auto else as_gain(params.b0, B, n, "b0")
-        G = np.concatenate([as_gain(params.omega_c, B, n, "omega_c"), as_gain(params.omega_o, B, n, "omega_o"),
-                            b0, np.full((B, 1), float(auto))], axis=1)
+        G = np.concatenate([gain_rows(params, ("omega_c", "omega_o"), B, n), b0, np.full((B, 1), float(auto))],
+                           axis=1)
         return FusedSetup(G, np.zeros((B, 5 * n + 1)), auto)
 
     @staticmethod
@@ -335,7 +335,7 @@ class ADRCVelocity(Controller):
     @staticmethod
     def fused_setup(params: ADRCParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
         n = robot.n
-        G = np.concatenate([as_gain(params.omega_c, B, n, "omega_c"), as_gain(params.omega_o, B, n, "omega_o"),
+        G = np.concatenate([gain_rows(params, ("omega_c", "omega_o"), B, n),
                             as_gain(1.0 if params.b0 is None else params.b0, B, n, "b0")], axis=1)
         return FusedSetup(G, np.zeros((B, 3 * n + 1)), False)   # the observer starts in the law
 
