@@ -91,9 +91,9 @@ def test_invalid_target_parameters():
 
 
 def test_registry():
-    assert set(TARGETS) == {"cosine", "helix", "figure8", "lissajous", "singer", "random_jerk"}
+    assert set(TARGETS) == {"cosine", "helix", "figure8", "lissajous", "manoeuvre", "singer", "random_jerk"}
     assert get_target("figure8") is Figure8Target
-    with pytest.raises(InputError, match="cosine, figure8, helix, lissajous, random_jerk, singer"):
+    with pytest.raises(InputError, match="cosine, figure8, helix, lissajous, manoeuvre, random_jerk, singer"):
         get_target("spiral")
     assert make_target("helix", radius=0.2).radius == 0.2
 

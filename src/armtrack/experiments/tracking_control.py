@@ -27,29 +27,34 @@ __all__ = ["PositionServoParams", "PositionServo", "PassThroughParams", "PassThr
 class PositionServoParams:
     """Model-based joint position servo of the robot controller (PID outer loop on computed torque).
 
-    ``tau = M̂(q) (K_p e + K_d ė + K_i ∫e) + Ĉ q̇ + ĝ`` with ``e = q_c − q`` and
-    ``ė = q̇_c − q̇``; ``K_p = 3 ω²``, ``K_d = 3 ω``, ``K_i = ω³`` (a triple pole at
-    ``−ω`` with the exact model).  The integral (clamped to ``±i_limit``, rad s)
-    removes the steady error of an unmodelled payload, as the integral action
-    of an industrial drive does.
+    ``tau = M̂(q) (q̈_c + K_p e + K_d ė + K_i ∫e) + Ĉ q̇ + ĝ`` with ``e = q_c − q``
+    and ``ė = q̇_c − q̇``; ``K_p = 3 ω²``, ``K_d = 3 ω``, ``K_i = ω³`` (a triple
+    pole at ``−ω`` with the exact model).  The integral (clamped to
+    ``±i_limit``, rad s) removes the steady error of an unmodelled payload, as
+    the integral action of an industrial drive does.  ``q̈_c`` is the
+    reference's acceleration (acceleration feedforward; ``acc_ff = False``
+    drops it, as does a reference without one).
     """
 
     omega: float = 20.0
     integral: bool = True
     i_limit: float = 0.02
+    acc_ff: bool = True
 
 
 class PositionServo:
     """Torque for a position command through :class:`PositionServoParams` (pure helper)."""
 
     @staticmethod
-    def torque(params: PositionServoParams, robot, inertials, meas: Measurement, q_c, qd_c, integ, dt):
+    def torque(params: PositionServoParams, robot, inertials, meas: Measurement, q_c, qd_c, integ, dt, qdd_c=None):
         """Returns ``(tau (b, n), new_integ (b, n))``."""
         from armtrack.robot import dynamics as _dyn
         w = params.omega
         e = q_c - meas.q
         integ = np.clip(integ + e * dt, -params.i_limit, params.i_limit) if params.integral else integ
         v = 3 * w * w * e + 3 * w * (qd_c - meas.qd) + (w ** 3 * integ if params.integral else 0.0)
+        if params.acc_ff and qdd_c is not None:
+            v = v + qdd_c
         tau = _dyn.rnea(robot, meas.q, meas.qd, v, inertials=inertials, friction=False)
         return tau, integ
 
@@ -107,7 +112,8 @@ class GroupedController(Controller):
     Group g's family sees only its rows of the measurement and reference.
     Position-commanded families (:class:`PassThrough` for the trackers,
     joint-angle compensation, ILC) are followed by the same
-    :class:`PositionServo` (with the reference velocity as ``q̇_c``); torque
+    :class:`PositionServo` (with the reference velocity and acceleration as
+    ``q̇_c``, ``q̈_c``); torque
     families act directly.
     Wall time per group is accumulated in the state (``state["time_s"]``).
     """
@@ -151,7 +157,7 @@ class GroupedController(Controller):
             if fam.command_type == "position":
                 qd_c = r.qd_d if r.qd_d is not None else np.zeros_like(cmd)
                 cmd, integ = PositionServo.torque(g.servo, state["robot"], state["inertials"], m, cmd, qd_c,
-                                                  state["servo"][i], dt)
+                                                  state["servo"][i], dt, r.qdd_d)
             elif fam.command_type == "torque":
                 integ = state["servo"][i]
             else:

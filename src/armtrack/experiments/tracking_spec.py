@@ -15,19 +15,35 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from armtrack.errors import InputError
-from armtrack.estimation import ESTIMATORS, constant_acceleration, constant_velocity
+from armtrack.estimation import ESTIMATORS, constant_acceleration, constant_velocity, singer
 from armtrack.sim.reference import JointReference
 
-__all__ = ["TOOL_DOWN", "ESTIMATOR_KINDS", "MOTIONS", "TrackerSpec", "TrackingSetup", "VisionTrack",
+__all__ = ["TOOL_DOWN", "ESTIMATOR_KINDS", "MOTIONS", "MOTION_DIM", "FEEDFORWARD", "TrackerSpec", "TrackingSetup", "VisionTrack",
            "concat_tracks", "subset_track"]
 
 TOOL_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 
-#: The estimators a tracker may use: every registered family, and ``"raw"`` (triangulation, no filter).
-ESTIMATOR_KINDS = (*ESTIMATORS, "raw")
+#: The estimators a tracker may use: every registered family; ``"raw"`` (triangulation, no filter);
+#: and the two bounds of seed 000's table: ``"oracle"`` (the true target state at the capture time: no
+#: estimation error) and ``"true_kf"`` (a Kalman filter on the triangulated points with the target's true
+#: motion model, :func:`armtrack.experiments.tracking_bounds.true_motion`: the best linear estimator).
+ESTIMATOR_KINDS = (*ESTIMATORS, "raw", "oracle", "true_kf")
 
-#: Motion models of the tracking filters (and of the prediction, :func:`predict_state`).
-MOTIONS = {"cv": constant_velocity, "ca": constant_acceleration}
+#: Motion models of the tracking filters (and of the prediction, :func:`predict_state`), as
+#: ``builder(dt, q, tau) -> LinearMotion``.  ``q``: CV, the acceleration white noise's spectral density
+#: (m^2 s^-3); CA, the jerk's (m^2 s^-5); Singer, the stationary acceleration variance sigma_a^2 (m^2 s^-4)
+#: with manoeuvre time constant ``tau`` (s).
+MOTIONS = {"cv": lambda dt, q, tau: constant_velocity(dt, q),
+           "ca": lambda dt, q, tau: constant_acceleration(dt, q),
+           "singer": lambda dt, q, tau: singer(dt, tau, float(np.sqrt(q)))}
+
+#: State dimension of each motion model (layout ``[p, v]`` or ``[p, v, a]``).
+MOTION_DIM = {"cv": 6, "ca": 9, "singer": 9}
+
+#: Joint feedforward a tracker's reference carries: ``"vel"`` (``q̇_d = J⁺ v̂``, ``q̈_d = 0``: a
+#: first-order hold between frames) or ``"acc"`` (also ``q̈_d = J⁺([â; 0] − J̇ q̇_d)``: a second-order
+#: hold, i.e. the prediction carried to each control tick, and acceleration feedforward in the servo).
+FEEDFORWARD = ("vel", "acc")
 
 
 @dataclass(frozen=True)
@@ -42,11 +58,19 @@ class TrackerSpec:
         A registered estimator (``"gspf"``, ``"sir"``, ``"ukf"``, ...) in
         pixel space, or ``"raw"``: optimal (ML) triangulation of each frame,
         no filter, the last valid point held over dropped frames.
-    motion : {"cv", "ca"}
+    motion : {"cv", "ca", "singer"}
         Motion model of the filter (and of the prediction).
     q : float
         Spectral density of the motion model's white noise (m^2 s^-3 for CV,
-        m^2 s^-5 for CA).
+        m^2 s^-5 for CA); for Singer the stationary acceleration variance
+        (m^2 s^-4).
+    tau : float
+        Singer manoeuvre time constant, s (other models ignore it).
+    feedforward : {"vel", "acc"}
+        What the joint reference carries between frames (:data:`FEEDFORWARD`).
+    blend : bool
+        With ``predict``, spread each frame's correction over one frame
+        period (a C² reference, :meth:`VisionTrack._hold`) instead of jumping.
     predict : bool
         Compensate latency by propagating the estimate to the current time
         (and beyond by ``extra_delay_s``); False holds the latest estimate.
@@ -67,6 +91,9 @@ class TrackerSpec:
     estimator: str = "gspf"
     motion: str = "cv"
     q: float = 0.05
+    tau: float = 1.0
+    feedforward: str = "acc"
+    blend: bool = True
     predict: bool = True
     extra_delay_s: float = 0.0
     robust: str = "gaussian"
@@ -79,9 +106,13 @@ class TrackerSpec:
             raise InputError(f"unknown estimator {self.estimator!r}; valid: {', '.join(ESTIMATOR_KINDS)}",
                              path="estimator")
         if self.motion not in MOTIONS:
-            raise InputError(f"expected motion 'cv' or 'ca', got {self.motion!r}", path="motion")
+            raise InputError(f"expected motion one of {', '.join(MOTIONS)}, got {self.motion!r}", path="motion")
         if not (np.isfinite(self.q) and self.q >= 0):
             raise InputError("expected q >= 0", path="q")
+        if not (np.isfinite(self.tau) and self.tau > 0):
+            raise InputError("expected tau > 0 s", path="tau")
+        if self.feedforward not in FEEDFORWARD:
+            raise InputError(f"expected feedforward 'vel' or 'acc', got {self.feedforward!r}", path="feedforward")
         if not (np.isfinite(self.extra_delay_s) and self.extra_delay_s >= 0):
             raise InputError("expected extra_delay_s >= 0", path="extra_delay_s")
 
@@ -135,17 +166,19 @@ class VisionTrack:
     t : (K,) delivery times, s
     t_capture : (K,) capture time of the frame delivered at k (NaN early), s
     fps : float
-    q_ref, qd_ref : (K, B, n) joint reference at t_k and its slope
+    q_ref, qd_ref, qdd_ref : (K, B, n) joint reference at t_k and its first two derivatives
     p_est : (K, B, 3) estimate at the capture time (NaN before the first)
     cov_est : (K, B, 3, 3) its covariance (raw: first-order triangulation covariance)
     p_cmd : (K, B, 3) target position commanded at t_k (after prediction)
-    v_cmd : (K, B, 3) its velocity
+    v_cmd, a_cmd : (K, B, 3) its velocity and acceleration
     started : (K, B) an estimate exists
     valid : (K, B) a usable stereo pair was delivered
     z_tri : (K, B, 3) raw triangulation of the delivered frame (NaN if none)
     ik_residual : (K, B) m
     compute_s : (K, B) wall time of the frame's vision processing, s
     q0 : (B, n)
+    loglik : (K, B) predictive log-likelihood of each frame's triangulated point (filters only; NaN elsewhere)
+    blend : (B,) bool, the episode's reference blends consecutive frames' predictions (:meth:`_hold`)
     """
 
     t: np.ndarray
@@ -153,37 +186,81 @@ class VisionTrack:
     fps: float
     q_ref: np.ndarray
     qd_ref: np.ndarray
+    qdd_ref: np.ndarray
     p_est: np.ndarray
     cov_est: np.ndarray
     p_cmd: np.ndarray
     v_cmd: np.ndarray
+    a_cmd: np.ndarray
     started: np.ndarray
     valid: np.ndarray
     z_tri: np.ndarray
     ik_residual: np.ndarray
     compute_s: np.ndarray
     q0: np.ndarray
+    blend: np.ndarray | None = None
+    loglik: np.ndarray | None = None
 
     @property
     def B(self) -> int:
         return self.q_ref.shape[1]
 
+    def _hold(self, ts, tables):
+        """The frame polynomials ``y_k(t) = y[k] + ẏ[k] τ + ÿ[k] τ²/2`` (τ = t − t_k) at ``ts``, blended.
+
+        Returns ``(y, ẏ, ÿ)`` (T, B, d) for ``tables = (y, ẏ, ÿ)`` (K, B, d).
+        With ``blend`` the reference moves from the previous frame's
+        polynomial to frame k's over ``[t_k, t_k + 1/fps]`` by the quintic
+        smoothstep ``s(u) = 10u³ − 15u⁴ + 6u⁵`` (``s, s', s''`` are 0 and 1, 0,
+        0 at the ends), so the reference is twice continuously
+        differentiable: a new frame's correction is spread over one frame
+        period instead of jumping, and the derivatives fed forward are those
+        of the reference itself.  Without it, the polynomial of the last
+        frame is held.
+        """
+        y, yd, ydd = tables
+        ts = np.asarray(ts, float)
+        K, h = len(self.t), 1.0 / self.fps
+        k = np.clip(np.floor(ts * self.fps + 1e-9).astype(int), 0, K - 1)
+
+        def poly(j):
+            tau = (ts - j * h)[:, None, None]
+            return y[j] + (yd[j] + 0.5 * ydd[j] * tau) * tau, yd[j] + ydd[j] * tau, ydd[j] + 0.0 * tau
+
+        p1, v1, a1 = poly(k)
+        bl = np.zeros(y.shape[1], bool) if self.blend is None else np.asarray(self.blend, bool)
+        if not bl.any():
+            return p1, v1, a1
+        p0, v0, a0 = poly(np.maximum(k - 1, 0))
+        u = np.where(bl[None, :, None], np.clip((ts - k * h) / h, 0.0, 1.0)[:, None, None], 1.0)
+        s = u ** 3 * (10 + u * (-15 + 6 * u))
+        s1 = 30 * u * u * (1 - u) ** 2 / h
+        s2 = 60 * u * (1 - u) * (1 - 2 * u) / (h * h)
+        dp, dv, da = p1 - p0, v1 - v0, a1 - a0
+        return (p0 + s * dp, v0 + s * dv + s1 * dp, a0 + s * da + 2 * s1 * dv + s2 * dp)
+
     def reference(self) -> JointReference:
         """Joint reference for :func:`armtrack.sim.simulate`: fields (K', B, n).
 
-        ``q_d(t) = q_ref[k] + qd_ref[k] (t - t_k)`` for the last delivered
-        frame ``k``, ``q̈_d = 0``; before the first estimate ``q_ref`` is ``q0``.
+        ``q_d(t) = q_ref[k] + q̇_ref[k] τ + q̈_ref[k] τ² / 2`` with ``τ = t − t_k``
+        for the last delivered frame ``k`` (its derivatives alongside): the
+        frame's prediction carried to every control tick; with ``blend``,
+        the C² transition of :meth:`_hold` from the previous frame's.  Before
+        the first estimate ``q_ref`` is ``q0`` and the slopes are zero.
         """
-        q_ref, qd_ref, fps, K = self.q_ref, self.qd_ref, self.fps, len(self.t)
+        tables = (self.q_ref, self.qd_ref, self.qdd_ref)
 
         def fn(ts):
-            ts = np.asarray(ts, float)
-            k = np.clip(np.floor(ts * fps + 1e-9).astype(int), 0, K - 1)
-            dtk = (ts - k / fps)[:, None, None]
-            q = q_ref[k] + qd_ref[k] * dtk
-            qd = qd_ref[k]
-            return q, qd, np.zeros_like(q)
+            return self._hold(ts, tables)
         return JointReference(fn)
+
+    def commanded_target(self, ts) -> np.ndarray:
+        """The target position the tracker commands at times ``ts``: (T, B, 3).
+
+        The same hold as :meth:`reference`, in task space, on
+        ``(p_cmd, v_cmd, a_cmd)`` (NaN before the first estimate).
+        """
+        return self._hold(ts, (self.p_cmd, self.v_cmd, self.a_cmd))[0]
 
 
 def concat_tracks(tracks) -> VisionTrack:
@@ -195,7 +272,7 @@ def concat_tracks(tracks) -> VisionTrack:
         v = getattr(f0, f.name)
         if f.name in ("t", "t_capture", "fps"):
             kw[f.name] = v
-        elif f.name == "q0":
+        elif f.name in ("q0", "blend"):
             kw[f.name] = np.concatenate([getattr(tr, f.name) for tr in tracks], axis=0)
         else:
             kw[f.name] = np.concatenate([getattr(tr, f.name) for tr in tracks], axis=1)
@@ -209,7 +286,7 @@ def subset_track(track: VisionTrack, keep) -> VisionTrack:
         v = getattr(track, f.name)
         if f.name in ("t", "t_capture", "fps"):
             kw[f.name] = v
-        elif f.name == "q0":
+        elif f.name in ("q0", "blend"):
             kw[f.name] = v[keep]
         else:
             kw[f.name] = v[:, keep]

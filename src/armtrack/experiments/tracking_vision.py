@@ -16,12 +16,12 @@ import numpy as np
 
 from armtrack.errors import InputError
 from armtrack.estimation.kalman import linear_measurement_problem
-from armtrack.experiments.tracking_spec import (MOTIONS, TOOL_DOWN, TrackerSpec, TrackingSetup, VisionTrack,
+from armtrack.experiments.tracking_spec import (MOTION_DIM, MOTIONS, TOOL_DOWN, TrackerSpec, TrackingSetup, VisionTrack,
                                                 concat_tracks)
 from armtrack.robot import kinematics as kin
 from armtrack.robot.ik import ik_lm
 
-__all__ = ["target_truth", "predict_state", "check_tracker", "run_vision", "run_vision_episodes",
+__all__ = ["target_truth", "predict_state", "predict_pva", "check_tracker", "run_vision", "run_vision_episodes",
            "initial_configuration"]
 
 
@@ -55,39 +55,56 @@ def target_truth(target, t, rng=None):
 
 
 # ---------------------------------------------------------------------- estimation helpers
-def predict_state(motion: str, x, tau):
-    """Position and velocity of state(s) ``x`` (..., d) propagated by ``tau`` s (noise-free).
+def predict_pva(motion: str, x, tau, tau_c: float = 1.0):
+    """Position, velocity and acceleration of state(s) ``x`` propagated by ``tau`` s (noise-free mean).
 
-    ``cv``: ``[p, v]``; ``ca``: ``[p, v, a]``.  ``tau`` broadcasts against
-    ``x[..., 0]``.
+    ``x`` (..., 6) is ``[p, v]`` (``cv``; acceleration zero) or (..., 9)
+    ``[p, v, a]`` (``ca``: constant acceleration; ``singer``: the Singer
+    model's exact mean, the acceleration decaying with time constant
+    ``tau_c``).  ``tau`` broadcasts against ``x[..., 0]``.
     """
     x = np.asarray(x, float)
     tau = np.asarray(tau, float)[..., None]
     p, v = x[..., :3], x[..., 3:6]
-    if motion == "cv":
-        return p + v * tau, v.copy()
+    if motion == "cv" or x.shape[-1] == 6:
+        return p + v * tau, v.copy(), np.zeros_like(p)
     a = x[..., 6:9]
-    return p + v * tau + 0.5 * a * tau * tau, v + a * tau
+    if motion == "singer":
+        r = tau / tau_c
+        e = np.exp(-r)
+        return p + v * tau + a * tau_c * tau_c * (e - 1.0 + r), v + a * tau_c * (1.0 - e), a * e
+    return p + v * tau + 0.5 * a * tau * tau, v + a * tau, a.copy()
+
+
+def predict_state(motion: str, x, tau, tau_c: float = 1.0):
+    """Position and velocity of state(s) ``x`` propagated by ``tau`` s (:func:`predict_pva`)."""
+    p, v, _ = predict_pva(motion, x, tau, tau_c)
+    return p, v
 
 
 def _build_filter(spec: TrackerSpec, rig, sigma_px):
     from armtrack.estimation import get_estimator, make_params
     from armtrack.sensing import StereoPixelLikelihood
-    dim = 6 if spec.motion == "cv" else 9
-    mot = MOTIONS[spec.motion](rig.dt, spec.q)
+    dim = MOTION_DIM[spec.motion]
+    mot = MOTIONS[spec.motion](rig.dt, spec.q, spec.tau)
     robust = spec.robust if spec.estimator not in ("ukf", "ekf", "kf") else "gaussian"
-    lik = StereoPixelLikelihood(rig, sigma_px=sigma_px, robust=robust, dim_x=dim)
+    lik_opts = {k: spec.options[k] for k in ("nu", "p_outlier") if k in spec.options}
+    lik = StereoPixelLikelihood(rig, sigma_px=sigma_px, robust=robust, dim_x=dim, **lik_opts)
     fam = get_estimator(spec.estimator)
     problem = linear_measurement_problem(fam, lik)
     if problem:
         raise InputError(problem, path="estimator")
-    return fam, make_params(spec.estimator, mot, lik, **spec.options), dim
+    fam_opts = {k: v for k, v in spec.options.items() if k not in ("nu", "p_outlier", "model")}
+    return fam, make_params(spec.estimator, mot, lik, **fam_opts), dim
 
 
 def check_tracker(spec: TrackerSpec, rig, sigma_px: float) -> None:
     """Raise the InputError that :func:`run_vision` would raise building the filter of ``spec`` on
     ``rig`` (an estimator that cannot use stereo pixels, options the family does not take); runs nothing."""
-    if spec.estimator != "raw":
+    if spec.estimator == "true_kf" and "model" not in spec.options:
+        raise InputError("the true-model Kalman row needs options['model'] = (A, b) "
+                         "(armtrack.experiments.tracking_bounds.true_motion)", path="options.model")
+    if spec.estimator not in _SPECIAL:
         _build_filter(spec, rig, sigma_px)
 
 
@@ -113,15 +130,55 @@ def _ik_rows(setup: TrackingSetup, p, q_prev):
     return res.q, res.residual
 
 
-def _joint_velocity(robot, q, v, damping=1e-3):
-    """Damped least-squares joint velocity giving tool twist ``[v; 0]``: (b, n)."""
+def _joint_rates(robot, q, v, a=None, damping=1e-3):
+    """Damped least-squares joint velocity and acceleration of the tool point: ``(q̇, q̈)`` (b, n).
+
+    ``q̇ = J⁺ [v; 0]`` and ``q̈ = J⁺ ([a; 0] − J̇(q, q̇) q̇)`` (orientation held:
+    zero angular velocity and acceleration), ``J⁺ = Jᵀ (J Jᵀ + λ² I)⁻¹``.
+    ``a = None`` gives ``q̈ = 0`` (a first-order hold).
+    """
     J = kin.jacobian(robot, q)                                       # (b, 6, n)
-    tw = np.concatenate([v, np.zeros_like(v)], axis=-1)
     JJt = J @ np.swapaxes(J, -1, -2) + damping**2 * np.eye(6)
-    return np.einsum("bji,bj->bi", J, np.linalg.solve(JJt, tw[..., None])[..., 0])
+    z = np.zeros_like(v)
+
+    def dls(tw):
+        return np.einsum("bji,bj->bi", J, np.linalg.solve(JJt, tw[..., None])[..., 0])
+    qd = dls(np.concatenate([v, z], axis=-1))
+    if a is None:
+        return qd, np.zeros_like(qd)
+    Jd = kin.jacobian_dot(robot, q, qd)
+    rhs = np.concatenate([a, z], axis=-1) - np.einsum("bij,bj->bi", Jd, qd)
+    return qd, dls(rhs)
 
 
-def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rngs_est) -> VisionTrack:
+_SPECIAL = ("raw", "oracle", "true_kf")
+
+
+def _predictive_loglik(mot, mean, cov, tri, rows, rig, sigma_px):
+    """Log density of this frame's triangulated point under the one-frame prediction: (B,), NaN off ``rows``.
+
+    The previous posterior's mean and covariance (moment-matched for the
+    particle filters) are propagated by the motion model, ``m⁻ = F m``,
+    ``P⁻ = F P Fᵀ + Q``, and the point is scored under ``N(m⁻_p, P⁻_pp + R)``
+    with ``R`` its first-order triangulation covariance.  Summed over held-out
+    frames, this is the measurement likelihood by which
+    :func:`armtrack.experiments.tracking_models.select_motion` picks a model.
+    """
+    from armtrack.sensing import triangulation_covariance
+    r = np.flatnonzero(rows)
+    m = mean[r] @ mot.F.T
+    P = mot.F @ cov[r] @ mot.F.T + mot.Q
+    S = P[:, :3, :3] + triangulation_covariance(rig, tri[r], sigma_px)
+    d = tri[r] - m[:, :3]
+    L = np.linalg.cholesky(S)
+    y = np.linalg.solve(L, d[..., None])[..., 0]
+    out = np.full(mean.shape[0], np.nan)
+    out[r] = -0.5 * np.sum(y * y, -1) - np.log(np.abs(np.diagonal(L, axis1=1, axis2=2))).sum(-1) \
+        - 1.5 * np.log(2 * np.pi)
+    return out
+
+
+def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rngs_est, truth=None) -> VisionTrack:
     """The vision side for B episodes: measurement, estimation, prediction, IK.
 
     Parameters
@@ -130,44 +187,69 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
     spec : TrackerSpec
     p_capture : (K, B, 3) true target at the capture instants ``k / fps``, m
     rngs_meas, rngs_est : sequences of B Generators (sensor noise; filter sampling)
+    truth : (K, B, 9) true ``[p, v, a]`` at the capture instants (only the
+        ``"oracle"`` estimator reads it)
 
     Returns
     -------
     VisionTrack
         ``compute_s[k]`` is the wall time of frame k for the whole batch
         divided by B (call with B = 1 for a per-episode latency).
+
+    Every estimator yields ``x̂ = [p̂, v̂, â]`` at the frame's capture time;
+    with ``spec.predict`` it is carried over the latency (+ ``extra_delay_s``)
+    by the estimator's own motion model (the true model for ``true_kf``, a
+    constant-acceleration step for the oracle's true state) to the delivery
+    time ``t_k``, whose IK gives ``q_ref[k]``, and ``J⁺`` the joint rates
+    (:func:`_joint_rates`; ``feedforward = "vel"`` drops ``q̈``).
     """
     from armtrack.sensing import measure, triangulate, triangulation_covariance
+    from armtrack.experiments.tracking_bounds import TrueModelKF
     rig, robot = setup.rig, setup.robot
     p_capture = np.asarray(p_capture, float)
     K, B, _ = p_capture.shape
     if K != setup.n_frames:
         raise InputError(f"expected {setup.n_frames} capture frames, got {K}", path="p_capture")
+    kind = spec.estimator
+    if kind == "oracle":
+        if truth is None or np.shape(truth) != (K, B, 9):
+            raise InputError(f"the oracle needs the true [p, v, a] at the capture frames, shape {(K, B, 9)}",
+                             path="truth")
+        truth = np.asarray(truth, float)
+    if kind == "true_kf":
+        check_tracker(spec, rig, 0.5)
     n = robot.n
     meas = measure(rig, p_capture, list(rngs_meas), setup.imperfections)
     z = meas.z
     sigma_px = spec.sigma_px if spec.sigma_px is not None else max(setup.imperfections.sigma_px, 0.05)
-    if spec.estimator != "raw":
-        fam, params, dim = _build_filter(spec, rig, sigma_px)
-    else:
-        fam = params = None
-        dim = 6
+    fam = params = kf = None
+    if kind not in _SPECIAL:
+        fam, params, _ = _build_filter(spec, rig, sigma_px)
+        mot = params.motion if hasattr(params, "motion") else MOTIONS[spec.motion](rig.dt, spec.q, spec.tau)
+    elif kind == "true_kf":
+        kf = TrueModelKF(*spec.options["model"], rig.dt)
     rngs_est = list(rngs_est)
     t = setup.frame_times
     lag = np.where(np.isfinite(meas.t_capture), t - meas.t_capture, 0.0)
+    k_cap = np.where(np.isfinite(meas.t_capture), np.round(np.nan_to_num(meas.t_capture) * rig.frame_rate), -1
+                     ).astype(int)
     q0 = np.broadcast_to(np.asarray(setup.q0, float), (B, n)).copy()
-    out = {k: np.full((K, B, 3), np.nan) for k in ("p_est", "p_cmd", "v_cmd", "z_tri")}
+    out = {k: np.full((K, B, 3), np.nan) for k in ("p_est", "p_cmd", "v_cmd", "a_cmd", "z_tri")}
     cov_est = np.full((K, B, 3, 3), np.nan)
     q_ref = np.empty((K, B, n))
     qd_ref = np.zeros((K, B, n))
+    qdd_ref = np.zeros((K, B, n))
     started = np.zeros((K, B), bool)
     ik_res = np.zeros((K, B))
     comp = np.zeros((K, B))
     state = None
     st = np.zeros(B, bool)
-    x_hold = np.zeros((B, dim))
+    x_hold = np.zeros((B, 9))
     c_hold = np.zeros((B, 3, 3))
     q_prev = q0.copy()
+    acc = spec.feedforward == "acc"
+    loglik = np.full((K, B), np.nan)
+    prev = None
     for k in range(K):
         t0 = time.perf_counter()
         zk = z[k]
@@ -176,17 +258,39 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
         if ok.any():
             tri[ok] = triangulate(rig, zk[ok, :2], zk[ok, 2:], "optimal")
         new = ok & ~st
-        if fam is None:
+        if kind == "raw":
             if ok.any():
                 x_hold[ok, :3] = tri[ok]
                 x_hold[ok, 3:] = 0.0
                 c_hold[ok] = triangulation_covariance(rig, tri[ok], sigma_px)
             st = st | ok
             x, P = x_hold, c_hold
+        elif kind == "oracle":
+            if k_cap[k] >= 0:
+                st = np.ones(B, bool)
+                x_hold = truth[k_cap[k]]
+                c_hold = np.zeros((B, 3, 3))
+            x, P = x_hold, c_hold
+        elif kind == "true_kf":
+            if kf.m is not None:
+                kf.predict()
+            if ok.any():
+                rows_ok = np.flatnonzero(ok)
+                R = triangulation_covariance(rig, tri[rows_ok], sigma_px)
+                old = ~new[rows_ok]
+                if old.any():
+                    kf.update(rows_ok[old], tri[rows_ok[old]], R[old])
+                if new.any():
+                    kf.init_rows(B, rows_ok[~old], tri[rows_ok[~old]], R[~old], spec.v_sigma0)
+            st = st | new
+            x, P = (kf.pva(), kf.P[:, :3, :3]) if kf.m is not None else (x_hold, c_hold)
         else:
+            if prev is not None and (ok & st).any():
+                loglik[k] = _predictive_loglik(mot, *prev, tri, ok & st, rig, sigma_px)
             if state is not None:
                 _, state = fam.step(params, state, zk, rngs_est)
             if new.any():
+                dim = MOTION_DIM[spec.motion]
                 rows = np.flatnonzero(new)
                 m0 = np.zeros((rows.size, dim))
                 m0[:, :3] = tri[rows]
@@ -205,7 +309,10 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
             st = st | new
             if state is not None:
                 est = fam.estimate(params, state)
-                x, P = est.mean, est.cov[:, :3, :3]
+                prev = (est.mean, est.cov)
+                x = np.zeros((B, 9))
+                x[:, :est.mean.shape[1]] = est.mean
+                P = est.cov[:, :3, :3]
             else:
                 x, P = x_hold, c_hold
         started[k] = st
@@ -216,21 +323,29 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
             cov_est[k, r] = P[r]
             if spec.predict:
                 tau = lag[k] + spec.extra_delay_s
-                pc, vc = predict_state(spec.motion, x[r], np.full(r.size, tau))
+                if kind == "true_kf":
+                    xt = kf.pva(kf.propagate(tau))[r]
+                    pc, vc, ac = xt[:, :3], xt[:, 3:6], xt[:, 6:]
+                else:
+                    motion = "ca" if kind == "oracle" else spec.motion
+                    pc, vc, ac = predict_pva(motion, x[r], np.full(r.size, tau), spec.tau)
+                if not acc:
+                    ac = np.zeros_like(ac)
             else:
-                pc, vc = x[r, :3], np.zeros((r.size, 3))
-            out["p_cmd"][k, r], out["v_cmd"][k, r] = pc, vc
+                pc, vc, ac = x[r, :3], np.zeros((r.size, 3)), np.zeros((r.size, 3))
+            out["p_cmd"][k, r], out["v_cmd"][k, r], out["a_cmd"][k, r] = pc, vc, ac
             qk, res = _ik_rows(setup, pc, q_prev[r])
             q_prev[r] = qk
             ik_res[k, r] = res
             if spec.predict:
-                qd_ref[k, r] = _joint_velocity(robot, qk, vc)
+                qd_ref[k, r], qdd_ref[k, r] = _joint_rates(robot, qk, vc, ac if acc else None)
         q_ref[k] = q_prev
         comp[k] = (time.perf_counter() - t0) / B
     return VisionTrack(t=t, t_capture=meas.t_capture, fps=rig.frame_rate, q_ref=q_ref, qd_ref=qd_ref,
-                       p_est=out["p_est"], cov_est=cov_est, p_cmd=out["p_cmd"], v_cmd=out["v_cmd"],
-                       started=started, valid=meas.valid, z_tri=out["z_tri"], ik_residual=ik_res,
-                       compute_s=comp, q0=q0)
+                       qdd_ref=qdd_ref, p_est=out["p_est"], cov_est=cov_est, p_cmd=out["p_cmd"],
+                       v_cmd=out["v_cmd"], a_cmd=out["a_cmd"], started=started, valid=meas.valid,
+                       z_tri=out["z_tri"], ik_residual=ik_res, compute_s=comp, q0=q0,
+                       blend=np.full(B, bool(spec.blend and spec.predict)), loglik=loglik)
 
 
 def rig_center_default(rig):
@@ -239,7 +354,8 @@ def rig_center_default(rig):
     return DEFAULT_RIG_TARGET
 
 
-def run_vision_episodes(setup: TrackingSetup, spec: TrackerSpec, p_capture, seeds, stream: int = 0) -> VisionTrack:
+def run_vision_episodes(setup: TrackingSetup, spec: TrackerSpec, p_capture, seeds, stream: int = 0,
+                        truth=None) -> VisionTrack:
     """:func:`run_vision` one episode at a time (per-episode timing), stacked.
 
     Episode b's sensor noise comes from ``SeedSequence([seeds[b], stream, 0])``
@@ -251,7 +367,8 @@ def run_vision_episodes(setup: TrackingSetup, spec: TrackerSpec, p_capture, seed
     for b, s in enumerate(seeds):
         gm = np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 0]))
         ge = np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 1]))
-        tracks.append(run_vision(setup, spec, p_capture[:, b:b + 1], [gm], [ge]))
+        tracks.append(run_vision(setup, spec, p_capture[:, b:b + 1], [gm], [ge],
+                                 None if truth is None else truth[:, b:b + 1]))
     return concat_tracks(tracks)
 
 

@@ -31,6 +31,7 @@ from .targets import (
     Figure8Target,
     HelixTarget,
     LissajousTarget,
+    ManoeuvreTarget,
     RandomJerkTarget,
     SingerTarget,
     van_loan,
@@ -50,6 +51,7 @@ __all__ = [
     "HelixTarget",
     "Figure8Target",
     "LissajousTarget",
+    "ManoeuvreTarget",
     "SingerTarget",
     "RandomJerkTarget",
     "van_loan",
@@ -80,6 +82,7 @@ TARGETS = {
     "helix": HelixTarget,
     "figure8": Figure8Target,
     "lissajous": LissajousTarget,
+    "manoeuvre": ManoeuvreTarget,
     "singer": SingerTarget,
     "random_jerk": RandomJerkTarget,
 }

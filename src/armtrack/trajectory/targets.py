@@ -21,6 +21,10 @@ with defaults chosen to stay inside the AUBO i5's reach and the default
 stereo rig's view: a horizontal plane z = 0.2 m of the base frame, sweep
 along +y from y = -0.25 m at 0.05 m/s, cosine along +x about x = 0.45 m
 with A = 0.1 m and a 5 s period.
+
+:class:`ManoeuvreTarget` moves in the same plane but with sudden
+manoeuvres (constant velocity, an instant turn, a dead stop), the classic
+test of how fast a tracker recovers from a model mismatch.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ __all__ = [
     "HelixTarget",
     "Figure8Target",
     "LissajousTarget",
+    "ManoeuvreTarget",
     "SingerTarget",
     "RandomJerkTarget",
     "van_loan",
@@ -298,6 +303,111 @@ class LissajousTarget(_Target):
         th = w * t + q["phase"]
         s, c = np.sin(th), np.cos(th)
         return _finish(q["center"] + A * s, A * w * c, -A * w * w * s, B)
+
+
+@dataclass(frozen=True, eq=False)
+class ManoeuvreTarget(_Target):
+    """Piecewise constant-velocity target: cruise, instant turn, dead stop.
+
+    ::
+
+        p(t) = p0 + v0 t                              t <  t_turn
+             = p_turn + v1 (t - t_turn)               t_turn <= t < t_stop
+             = p_turn + v1 (t_stop - t_turn)          t >= t_stop
+
+    with ``p_turn = p0 + v0 t_turn`` and ``v1 = R(normal, turn_deg) v0``,
+    ``v0`` rotated right-handedly about ``normal`` (Rodrigues).  ``p`` is
+    continuous and ``v`` piecewise constant; at a switching instant ``v`` is
+    the value after the switch (right-continuous).  The acceleration is zero
+    except for Dirac impulses ``(v1 - v0) delta(t - t_turn)`` and
+    ``-v1 delta(t - t_stop)``, which a sampled trajectory cannot carry:
+    ``a`` is reported as 0 everywhere.  Before ``t = 0`` the first segment is
+    extended backwards.
+
+    The defaults start where :class:`CosineTarget`'s defaults start,
+    (0.55, -0.25, 0.2) m, in the AUBO i5's reach and the default stereo
+    rig's view, cruise along +y at 0.05 m/s (the cosine target's sweep),
+    turn by +90 deg about +z at 3.5 s (to -x, towards the robot, which
+    stays inside the cosine target's x range [0.35, 0.55] m) and stop at
+    6.5 s at (0.40, -0.075, 0.2) m.
+
+    Parameters
+    ----------
+    p0 : array_like, shape (3,) or (B, 3)
+        Position at t = 0, m.
+    v0 : array_like, shape (3,) or (B, 3)
+        Velocity before the turn, m/s.
+    t_turn : float or (B,)
+        Instant of the turn, s (>= 0).
+    turn_deg : float or (B,)
+        Turn angle about ``normal``, degrees (positive: counter-clockwise
+        seen from the tip of ``normal``).
+    t_stop : float or (B,)
+        Instant of the stop, s (> ``t_turn``).
+    normal : array_like, shape (3,) or (B, 3)
+        Unit axis of the turn, base frame (+z: a turn within the
+        horizontal plane).
+    """
+
+    p0: object = (0.55, -0.25, 0.2)
+    v0: object = (0.0, 0.05, 0.0)
+    t_turn: object = 3.5
+    turn_deg: object = 90.0
+    t_stop: object = 6.5
+    normal: object = (0.0, 0.0, 1.0)
+
+    def __post_init__(self):
+        q, _ = self._params()
+        if np.any(q["t_turn"] < 0):
+            raise InputError(f"t_turn must be >= 0 s, got {self.t_turn!r}")
+        if np.any(q["t_stop"] <= q["t_turn"]):
+            raise InputError(f"t_stop must be later than t_turn, got t_stop={self.t_stop!r}, t_turn={self.t_turn!r}")
+        if np.any(np.abs(np.linalg.norm(q["normal"], axis=-1) - 1) > 1e-9):
+            raise InputError(f"normal must be a unit vector, got {self.normal!r}")
+
+    def _params(self):
+        return _batch_of(
+            {
+                "p0": (self.p0, 3),
+                "v0": (self.v0, 3),
+                "t_turn": (self.t_turn, 0),
+                "turn_deg": (self.turn_deg, 0),
+                "t_stop": (self.t_stop, 0),
+                "normal": (self.normal, 3),
+            }
+        )
+
+    def velocities(self) -> tuple[np.ndarray, np.ndarray]:
+        """Velocities before and after the turn, m/s.
+
+        Returns
+        -------
+        v0, v1 : ndarray, shape (3,) or (B, 3)
+        """
+        q, B = self._params()
+        v0, v1 = q["v0"][0], self._turned(q)[0]
+        v0, v1 = (np.broadcast_to(x, (B if B is not None else 1, 3)).copy() for x in (v0, v1))
+        return (v0, v1) if B is not None else (v0[0], v1[0])
+
+    @staticmethod
+    def _turned(q) -> np.ndarray:
+        th = np.deg2rad(q["turn_deg"])
+        n, v = q["normal"], q["v0"]
+        c, s = np.cos(th), np.sin(th)
+        return v * c + np.cross(n, v) * s + n * np.sum(n * v, axis=-1, keepdims=True) * (1.0 - c)
+
+    def sample(self, t) -> Kinematics:
+        """Sample at ``t`` (T,) s -> fields (T, 3) or (T, B, 3); ``a`` is 0 (see class notes)."""
+        q, B = self._params()
+        t = as_times(t)[:, None, None]
+        t1, t2, v0 = q["t_turn"], q["t_stop"], q["v0"]
+        v1 = self._turned(q)
+        p_turn = q["p0"] + v0 * t1
+        before, after = t < t1, t >= t2
+        tau = np.clip(t, t1, t2) - t1  # time spent on the second leg
+        p = np.where(before, q["p0"] + v0 * t, p_turn + v1 * tau)
+        v = np.where(before, v0, np.where(after, 0.0, v1))
+        return _finish(p, v, 0.0 * p, B)
 
 
 # ---------------------------------------------------------------- random
