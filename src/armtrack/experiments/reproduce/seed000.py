@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,8 @@ import numpy as np
 from armtrack.control.learning import ILCFeedforward, ILCFeedforwardParams, ILCParams, ilc_update
 from armtrack.control.robust import (ADRC, AdaptiveRobust, AdaptiveRobustParams, ADRCParams, JointAngleCompensation,
                                      JointAngleCompensationParams)
-from armtrack.experiments.tracking import (Group, PassThrough, PassThroughParams, TrackerSpec, TrackingSetup, concat_tracks, episode_metrics,
+from armtrack.experiments.reproduce import seed000_budget as B0
+from armtrack.experiments.tracking import (Group, PassThrough, PassThroughParams, PositionServoParams, TrackerSpec, TrackingSetup, concat_tracks, episode_metrics,
                                            initial_configuration, run_vision, run_vision_episodes,
                                            simulate_groups, target_truth, tool_target_error)
 from armtrack.fileio import atomic_write_text
@@ -64,7 +66,10 @@ SETTINGS = {
     "threshold2_m": 0.010,
     "window_start_s": 2.0,
     "min_hold_s": 1.0,
-    "motion_model": {"name": "cv", "q_m2_s3": 0.02},
+    "motion_model": {"name": "chosen per filter by held-out predictive likelihood (seed000_budget.choose_models)",
+                     "session6_cv_q_m2_s3": 0.02},
+    "tracker": {"feedforward": "acc (J+ [a; 0] - Jdot qd)", "blend": "C2 quintic over one frame period",
+                "servo_acceleration_feedforward": True},
     "gspf": {"n_components": 4, "n_samples": 250},
     "sir": {"n_particles": 1000, "resampler": "systematic", "ess_threshold": 0.5},
     "servo": {"omega_rad_s": 20.0, "law": "M(q)(3w^2 e + 3w e' + w^3 int e) + C qd + g, nominal model, "
@@ -92,15 +97,25 @@ def episode_rngs(seeds, stream: int = 0):
     return gm, ge
 
 
-def _specs(S):
-    q = S["motion_model"]["q_m2_s3"]
-    return {
+def _specs(S, chosen=None, target=None):
+    """The trackers; ``chosen`` ({estimator: TrackerSpec}) carries the held-out-chosen motion models."""
+    from armtrack.experiments.tracking_bounds import true_motion
+    q = S["motion_model"]["session6_cv_q_m2_s3"]
+    sp = {
         "gspf": TrackerSpec("GSPF + prediction", "gspf", q=q, options=dict(S["gspf"])),
         "sir": TrackerSpec("SIR + prediction", "sir", q=q, options=dict(S["sir"])),
         "ukf": TrackerSpec("UKF + prediction", "ukf", q=q),
-        "raw": TrackerSpec("raw triangulation (held)", "raw", predict=False),
-        "gspf_nopred": TrackerSpec("GSPF, no prediction (held)", "gspf", q=q, predict=False, options=dict(S["gspf"])),
     }
+    if chosen:
+        sp = {k: replace(v, motion=chosen[k].motion, q=chosen[k].q, tau=chosen[k].tau) for k, v in sp.items()}
+    sp["raw"] = TrackerSpec("raw triangulation (held)", "raw", predict=False)
+    sp["gspf_nopred"] = replace(sp["gspf"], name="GSPF, no prediction (held)", predict=False)
+    sp["gspf_s6"] = TrackerSpec("GSPF, session-6 tracker (CV q = 0.02, first-order hold, jumps)", "gspf", q=q,
+                                feedforward="vel", blend=False, options=dict(S["gspf"]))
+    sp["oracle"] = TrackerSpec("oracle: true target state at capture", "oracle")
+    if target is not None:
+        sp["true_kf"] = TrackerSpec("KF with the true motion model", "true_kf", options={"model": true_motion(target)})
+    return sp
 
 
 def _controllers(robot, q0):
@@ -118,7 +133,8 @@ def _controllers(robot, q0):
     }
 
 
-CTRL_LABEL = {"ct": "robot joint servo (PID computed torque)", "jac": "joint_angle_compensation -> servo",
+CTRL_LABEL = {"ct": "robot joint servo (PID computed torque)",
+              "ct_s6": "robot joint servo without acceleration feedforward", "jac": "joint_angle_compensation -> servo",
               "arc": "adaptive_robust", "adrc": "adrc (linear, ESO)", "ilc": "ilc_feedforward -> servo"}
 
 
@@ -128,17 +144,22 @@ def _plant(robot, payload):
     return RigidBodyPlant(robot, inertials=_dyn.inertials_of(robot).with_payload(payload))
 
 
-def _episode_truth(target, t_frames, t_log, seeds, stream=7):
-    """Per-episode truth at frame and log times: (K, B, 3), (T, B, 3)."""
+def _episode_truth(target, t_frames, t_log, seeds, stream=7, full=False):
+    """Per-episode truth at frame and log times: (K, B, 3), (T, B, 3) [, (K, B, 9) ``[p, v, a]`` at frames]."""
     tu = np.union1d(t_frames, t_log)
     i_f = np.searchsorted(tu, t_frames)
     i_l = np.searchsorted(tu, t_log)
-    pf, pl = [], []
+    pf, pl, xf = [], [], []
     for s in seeds:
         rng = np.random.default_rng(np.random.SeedSequence([int(s), stream, 2]))
         p, _ = target_truth(target, tu, rng)
         pf.append(p[i_f])
         pl.append(p[i_l])
+        if full:
+            k = target.sample(t_frames)
+            xf.append(np.concatenate([k.p, k.v, k.a], axis=-1))
+    if full:
+        return np.stack(pf, 1), np.stack(pl, 1), np.stack(xf, 1)
     return np.stack(pf, 1), np.stack(pl, 1)
 
 
@@ -261,17 +282,23 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     seeds = list(range(S["seeds"]))
     B = len(seeds)
     t_log = np.round(np.arange(int(round(S["duration_s"] / (dt * le))) + 1) * dt * le, 12)
-    pc, p_log = _episode_truth(target, setup.frame_times, t_log, seeds)
-    specs = _specs(S)
+    pc, p_log, x_cap = _episode_truth(target, setup.frame_times, t_log, seeds, full=True)
     ctrls = _controllers(robot, q0)
     plant = _plant(robot, S["plant"]["payload_kg_unknown_to_controllers"])
+
+    # ---- motion models by held-out likelihood (seeds never used below) -----------------------------
+    t0 = time.perf_counter()
+    chosen, model_choice = B0.choose_models(setup, _specs(S), pc, quick=quick,
+                                            progress=lambda d, tot, txt: prog(0.01 + 0.05 * d / max(tot, 1), 1, txt))
+    model_s = time.perf_counter() - t0
+    specs = _specs(S, chosen, target)
 
     # ---- vision side (batched over seeds; common camera noise, stream 0) --------------------------
     tracks = {}
     for i, (k, sp) in enumerate(specs.items()):
-        prog(0.02 + 0.05 * i, 1, f"vision: {sp.name}")
+        prog(0.06 + 0.025 * i, 1, f"vision: {sp.name}")
         gm, ge = episode_rngs(seeds)
-        tracks[k] = run_vision(setup, sp, pc, gm, ge)
+        tracks[k] = run_vision(setup, sp, pc, gm, ge, truth=x_cap)
     timing = {}
     for i, k in enumerate(("gspf", "sir", "ukf", "raw")):
         prog(0.3 + 0.02 * i, 1, f"timing (B = 1): {specs[k].name}")
@@ -285,6 +312,10 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         ("jac", "[9] joint-angle compensation", "raw", "jac", True),
         ("arc", "[10] adaptive robust control", "raw", "arc", True),
         ("adrc", "[11] ADRC", "raw", "adrc", True),
+        ("oracle", "bound: oracle (true target state at capture, same latency) + prediction", "oracle", "ct", True),
+        ("true_kf", "bound: Kalman filter with the true motion model + prediction", "true_kf", "ct", True),
+        ("gspf_s6", "ablation: session-6 PF tracker (GSPF CV q = 0.02, first-order hold, no acc. feedforward)",
+         "gspf_s6", "ct_s6", False),
         ("gspf_nopred", "ablation: GSPF, no prediction", "gspf_nopred", "ct", False),
         ("raw_ct", "ablation: raw triangulation + servo", "raw", "ct", False),
         ("jac_pf", "ablation: joint-angle compensation on GSPF + prediction", "gspf", "jac", False),
@@ -293,8 +324,9 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     ]
     groups, parts = [], []
     for i, (key, label, trk, ck, _) in enumerate(plan):
-        fam, prm = ctrls[ck]
-        groups.append(Group(key, fam, prm, np.arange(B) + i * B))
+        fam, prm = ctrls["ct" if ck == "ct_s6" else ck]
+        servo = PositionServoParams(acc_ff=False) if ck == "ct_s6" else PositionServoParams()
+        groups.append(Group(key, fam, prm, np.arange(B) + i * B, servo=servo))
         parts.append(tracks[trk])
     big = concat_tracks(parts)
     prog(0.4, 1, f"simulation: {len(plan)} methods x {B} seeds")
@@ -303,6 +335,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     sim_s = time.perf_counter() - t0
     p_all = np.concatenate([p_log] * len(plan), axis=1)
     err = tool_target_error(log, p_all)
+    budget = B0.budgets(robot, big, log, p_all, np.concatenate([pc] * len(plan), axis=1), plan, B, S)
 
     # ---- ILC across trials ---------------------------------------------------------------------
     prog(0.6, 1, "ILC trials")
@@ -313,7 +346,8 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     ilc_s = time.perf_counter() - t0
 
     # ---- metrics --------------------------------------------------------------------------------
-    est_kind = {"gspf": "gspf", "sir": "sir", "ukf": "ukf", "raw": "raw", "gspf_nopred": "gspf"}
+    est_kind = {"gspf": "gspf", "sir": "sir", "ukf": "ukf", "raw": "raw", "gspf_nopred": "gspf", "gspf_s6": "gspf",
+                "oracle": "raw", "true_kf": "raw"}     # the bounds are timed as what they replace (no filter)
     methods, ablations = [], []
     for i, (key, label, trk, ck, main) in enumerate(plan):
         rows = np.arange(B) + i * B
@@ -324,6 +358,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         r["compute_ms_per_frame"], r["compute_ms_per_frame_std"] = tm[0], tm[1]
         r["controller_us_per_tick_batched"] = float(ctime[i] / max(ticks, 1) / B * 1e6)
         (methods if main else ablations).append(r)
+    budget.update(B0.budgets(robot, ilc_tr, ilc_log, p_log, pc, [("ilc",)], B, S))
     r = {"name": f"[8] variable-gain ILC (trial {S['ilc']['trials']} of {S['ilc']['trials']})", "key": "ilc",
          "estimator": specs["raw"].name, "controller": CTRL_LABEL["ilc"]}
     r.update(_metrics_block(ilc_log.t, ilc_err, np.arange(B), S))
@@ -375,6 +410,16 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         other.setdefault(nm, {})[kk2] = blk
     other_s = time.perf_counter() - t0
 
+    # ---- conditions where a particle filter should win ------------------------------------------
+    t0 = time.perf_counter()
+
+    def _truth_of(name):
+        return _episode_truth(target if name == "cosine" else make_target(name), setup.frame_times, t_log, seeds)
+    conditions = B0.run_conditions(setup, {k: specs[k] for k in ("gspf", "sir", "ukf")}, _truth_of, seeds, S, plant,
+                                   dt=dt, log_every=le,
+                                   progress=lambda d, tot, txt: prog(0.8 + 0.08 * d / max(tot, 1), 1, txt))
+    conditions_s = time.perf_counter() - t0
+
     results = {
         "seeds": B,
         "settings": S,
@@ -383,8 +428,12 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         "ilc_trials": ilc_trials,
         "estimators": est,
         "other_targets": other,
-        "timing_s": {"simulation_main": sim_s, "ilc": ilc_s, "other_targets": other_s,
-                     "total": time.perf_counter() - t_start},
+        "model_choice": model_choice,
+        "budget": budget,
+        "goals": B0.goals(methods, budget, S),
+        "conditions": conditions,
+        "timing_s": {"model_choice": model_s, "simulation_main": sim_s, "ilc": ilc_s, "other_targets": other_s,
+                     "conditions": conditions_s, "total": time.perf_counter() - t_start},
         "paper": PAPER,
     }
     results["comparison"] = _comparison(results, S)
@@ -489,11 +538,19 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
         f"frames, no outliers. Triangulation depth noise is about 2 mm (lateral 0.14 mm) at 0.5 px.",
         "Estimators in pixel space (StereoPixelLikelihood, Gaussian): GSPF with G = "
         f"{S['gspf']['n_components']} components x M = {S['gspf']['n_samples']} samples (eqs. 19-28, Kotecha-Djuric "
-        f"GSPF-I), SIR with N = {S['sir']['n_particles']} particles, UKF; constant-velocity model with "
-        f"q = {S['motion_model']['q_m2_s3']} m^2/s^3 (sqrt(q * 1 s) = 0.14 m/s, the order of the target's speed), "
-        "initialised at the first triangulated point with its first-order covariance and 0.15 m/s velocity std.",
-        "Latency compensation: the estimate (at the capture time) is propagated by the motion model to the current "
-        "time; the joint reference between frames is the IK of the prediction plus J^+ [v; 0] (t - t_k).",
+        f"GSPF-I), SIR with N = {S['sir']['n_particles']} particles, UKF; each "
+        "initialised at the first triangulated point with its first-order covariance and 0.15 m/s velocity std. "
+        "Each filter's motion model (CV, CA or Singer) and noise level are chosen by the predictive likelihood of "
+        "held-out episodes (below); the session-6 tracker (CV, q = 0.02 m^2/s^3) is kept as an ablation.",
+        "Latency compensation: the filter's full state [p, v, a] at the capture time is propagated by its own "
+        "motion model over the latency to the delivery time t_k; the IK of that prediction and the joint rates "
+        "q' = J^+ [v; 0], q'' = J^+ ([a; 0] - J' q') give a second-order polynomial per frame, and the reference "
+        "moves from the previous frame's polynomial to the new one over one frame period by a quintic smoothstep "
+        "(C2: no jump, no sawtooth), whose velocity and acceleration the servo feeds forward.",
+        "Bound rows: the oracle is fed the true target state at each frame's capture time (same latency, no drops, "
+        "no noise) and runs the same prediction, IK and servo; the true-model KF filters the triangulated points "
+        "with the cosine target's exact linear model (a harmonic oscillator across the sweep, constant velocity "
+        "along it): the best linear estimator.",
         "IK: Levenberg-Marquardt (ik_lm) on the full pose, tool pointing down, warm-started from the previous frame "
         "(one continuous branch); the arm starts at rest 0.15 m above the target's start.",
         f"Plant: AUBO i5 rigid-body dynamics (RK4, {S['plant']['dt_s'] * 1e3:g} ms, torque limits), a "
@@ -521,6 +578,18 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
                 f"{a['max_error_m'] * 1e3:.2f} ± {a['max_error_m_std'] * 1e3:.2f}",
                 f"{a['tracking_time_s']:.2f} ± {a['tracking_time_s_std']:.2f}", f"{a['settled_fraction'] * 100:.0f}%",
                 f"{a['tracking_time_10mm_s']:.2f} ± {a['tracking_time_10mm_s_std']:.2f}"] for a in res["ablations"]])
+    B0.report_models(rep, res)
+    B0.report_budget(rep, res, plt)
+    g_rows = []
+    for k, g in res["goals"].items():
+        nm = next((m["name"] for m in res["methods"] if m["key"] == k), k)
+        g_rows.append([nm, f"{g['rmse_m'] * 1e3:.2f}", f"{g['commanded_rmse_m'] * 1e3:.2f}",
+                       f"{g['control_share']:.2f}", f"{g['settled_within_3s'] * 100:.0f}%",
+                       ", ".join(("met: " if v else "NOT met: ") + c for c, v in g["meets"].items())])
+    rep.table(["tracker", "closed-loop RMSE (mm)", "commanded target RMSE (mm)", "closed / commanded",
+               "settled < 5 mm within 3 s", "goals"], g_rows,
+              caption="The nominal goals (closed / commanded <= 1.3, RMSE <= 2.5 mm, settled within 3 s in >= 95% "
+                      "of seeds), per tracker with prediction.")
     rep.table(["method", "tracking time < 10 mm (s)", "settled < 10 mm"],
               [[m["name"], f"{m['tracking_time_10mm_s']:.2f} ± {m['tracking_time_10mm_s_std']:.2f}",
                 f"{m['settled_fraction_10mm'] * 100:.0f}%"] for m in res["methods"]],
@@ -665,6 +734,8 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
                          f"{v['tracking_time_s']:.2f} ± {v['tracking_time_s_std']:.2f}",
                          f"{v['settled_fraction'] * 100:.0f}%"])
     rep.table(["target", "tracker", "RMSE (mm)", "max (mm)", "tracking time (s)", "settled"], rows)
+
+    B0.report_conditions(rep, res, plt)
 
     rep.heading("Why our numbers differ from the paper's")
     for p_ in [

@@ -1,0 +1,254 @@
+"""Seed 000's analysis of the trackers: model choice, error budget, goals and the conditions table.
+
+Used by :mod:`armtrack.experiments.reproduce.seed000`:
+
+* :func:`choose_models` picks each filter's motion model by the predictive
+  likelihood of held-out episodes (:mod:`armtrack.experiments.tracking_models`);
+* :func:`budgets` splits every method's error into the four parts of
+  :mod:`armtrack.experiments.tracking_budget`;
+* :func:`goals` checks the issue's nominal goals for the PF trackers;
+* :func:`run_conditions` runs every estimator under the conditions where a
+  particle filter should win (outliers, occlusions, drops, a manoeuvre,
+  heavy-tailed noise), closed loop, common random numbers across estimators;
+* ``report_*`` add their sections to the HTML report.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from armtrack.experiments.tracking import (Group, PassThrough, PassThroughParams, TrackerSpec, TrackingSetup,
+                                           concat_tracks, episode_metrics, initial_configuration, run_vision,
+                                           simulate_groups, tool_target_error)
+from armtrack.experiments.tracking_budget import BUDGET_PARTS, budget_summary, error_budget
+from armtrack.experiments.tracking_models import MOTION_GRID, QUICK_GRID, select_motion
+
+__all__ = ["choose_models", "budgets", "goals", "CONDITIONS", "run_conditions", "report_models", "report_budget",
+           "report_conditions"]
+
+#: Seeds of the held-out episodes used only to choose the motion models.
+HELDOUT_SEEDS = (1000, 1001, 1002, 1003, 1004)
+
+
+def choose_models(setup, base_specs, p_capture, *, quick=False, progress=None):
+    """Each filter's ``(motion, q, tau)`` by held-out predictive likelihood.
+
+    The UKF scores the whole grid (cheap); each particle filter scores the
+    constant-velocity sub-grid and the UKF's best model (the constant-
+    acceleration and Singer models with their small jerk noise starve a
+    particle filter of diversity in the acceleration, see the report).
+    Returns ``(specs, tables)``.
+    """
+    grid = QUICK_GRID if quick else MOTION_GRID
+    seeds = list(HELDOUT_SEEDS[:2] if quick else HELDOUT_SEEDS)
+    pc = p_capture[:, :1].repeat(len(seeds), axis=1)
+    out, tables = {}, {}
+    best_ukf, tables["ukf"] = select_motion(setup, base_specs["ukf"], pc, seeds, grid, progress=progress)
+    out["ukf"] = best_ukf
+    pf_grid = [g for g in grid if g[0] == "cv"] + [(best_ukf.motion, best_ukf.q, best_ukf.tau)]
+    for k in ("gspf", "sir"):
+        out[k], tables[k] = select_motion(setup, base_specs[k], pc, seeds, tuple(dict.fromkeys(pf_grid)),
+                                          progress=progress)
+    return out, {"heldout_seeds": seeds, "tables": tables,
+                 "chosen": {k: {"motion": v.motion, "q": v.q, "tau": v.tau} for k, v in out.items()}}
+
+
+def budgets(robot, track, log, p_log_all, p_frames_all, plan, B, S):
+    """Per method of ``plan`` the :func:`~armtrack.experiments.tracking_budget.budget_summary` (m)."""
+    parts = error_budget(robot, track, log.t, log.tool_pos, p_log_all, p_frames_all)
+    return {key: budget_summary(parts, log.t, S["window_start_s"], rows=np.arange(B) + i * B)
+            for i, (key, *_rest) in enumerate(plan)}
+
+
+def goals(methods, budget, S):
+    """The nominal goals for the PF trackers (and, for reference, every tracker with prediction)."""
+    out = {}
+    for m in methods:
+        k = m["key"]
+        if k not in budget or k in ("jac", "arc", "adrc", "ilc"):
+            continue
+        tt = [x for x in m["per_seed"]["tracking_time_s"]]
+        within = float(np.mean([x is not None and x <= 3.0 for x in tt]))
+        b = budget[k]
+        out[k] = {"rmse_m": m["rmse_m"], "commanded_rmse_m": b["commanded"]["rmse_m"],
+                  "control_share": b["control_share"], "settled_within_3s": within,
+                  "meets": {"control_share <= 1.3": b["control_share"] <= 1.3,
+                            "rmse <= 2.5 mm": m["rmse_m"] <= 2.5e-3,
+                            "settled < 5 mm within 3 s in >= 95% of seeds": within >= 0.95}}
+    return out
+
+
+#: The conditions table: what changes from the nominal camera / target, and the particle filters'
+#: likelihood for it (the UKF stays Gaussian; under Student-t noise it is told the noise's true std).
+CONDITIONS = {
+    "nominal": {"label": "nominal (0.5 px Gaussian, 2% drops)", "imp": {}, "robust": "gaussian"},
+    "outliers": {"label": "5% wrong stereo matches (3-12 px disparity error: 10-40 mm in depth)",
+                 "imp": {"p_mismatch": 0.05, "mismatch_px": (3.0, 12.0)}, "robust": "mixture",
+                 "lik": {"p_outlier": 0.05}},
+    "occlusion": {"label": "1 s occlusion bursts (0.2 per s)", "imp": {"occlusion_rate": 0.2, "occlusion_s": 1.0},
+                  "robust": "gaussian"},
+    "drops": {"label": "50% random frame drops", "imp": {"p_drop": 0.5}, "robust": "gaussian"},
+    "manoeuvre": {"label": "manoeuvring target (90° turn at 3.5 s, dead stop at 6.5 s)", "imp": {},
+                  "robust": "gaussian", "target": "manoeuvre"},
+    "student_t": {"label": "Student-t pixel noise (nu = 3, scale 0.5 px)", "imp": {"noise": "student_t", "nu": 3.0},
+                  "robust": "student_t", "lik": {"nu": 3.0}},
+}
+
+
+def _condition_spec(spec: TrackerSpec, cond, sigma_px):
+    if spec.estimator in ("ukf", "ekf", "kf"):
+        if cond.get("imp", {}).get("noise") == "student_t":
+            nu = cond["imp"]["nu"]
+            return replace(spec, sigma_px=sigma_px * float(np.sqrt(nu / (nu - 2.0))))
+        return spec
+    return replace(spec, robust=cond["robust"], options={**spec.options, **cond.get("lik", {})})
+
+
+def run_conditions(setup, specs, target_truth_fn, seeds, S, plant, *, dt, log_every, progress=None):
+    """Every estimator of ``specs`` under every :data:`CONDITIONS` entry, closed loop.
+
+    ``target_truth_fn(name) -> (p_frames (K, B, 3), p_log (T, B, 3))``.  All
+    estimators of a condition see the same camera noise (stream 3).
+    Returns ``{condition: {estimator: metrics + commanded/estimate RMSE}}``.
+    """
+    from armtrack.experiments.reproduce.seed000 import episode_rngs
+    from armtrack.sensing import Imperfections
+    from armtrack.trajectory import make_target
+    from armtrack.experiments.tracking_budget import error_budget as _eb
+    B = len(seeds)
+    base = setup.imperfections
+    parts, groups, truths, frames, names = [], [], [], [], []
+    for ci, (cname, cond) in enumerate(CONDITIONS.items()):
+        kw = {f: getattr(base, f) for f in ("sigma_px", "quantize", "latency_frames", "p_drop", "p_outlier")}
+        imp = Imperfections(**{**kw, **cond["imp"]})
+        tname = cond.get("target", "cosine")
+        pcf, plg = target_truth_fn(tname)
+        q0 = setup.q0 if tname == "cosine" else initial_configuration(
+            setup.robot, pcf[0, 0] + np.asarray(S["start_offset_m"]), q_seed=setup.q0)
+        st = TrackingSetup(setup.robot, setup.rig, imp, setup.duration, q0)
+        for ek, sp in specs.items():
+            if progress:
+                progress(ci * len(specs) + len(parts) % len(specs), len(CONDITIONS) * len(specs),
+                         f"conditions: {cname} / {ek}")
+            gm, ge = episode_rngs(seeds, stream=3)
+            parts.append(run_vision(st, _condition_spec(sp, cond, base.sigma_px), pcf, gm, ge))
+            groups.append(Group(f"{cname}:{ek}", PassThrough, PassThroughParams(), np.arange(B) + len(groups) * B))
+            truths.append(plg)
+            frames.append(pcf)
+            names.append((cname, ek))
+    big = concat_tracks(parts)
+    log, _, _ = simulate_groups(setup, big, groups, dt=dt, log_every=log_every, plant=plant)
+    p_all = np.concatenate(truths, axis=1)
+    err = tool_target_error(log, p_all)
+    bud = _eb(setup.robot, big, log.t, log.tool_pos, p_all, np.concatenate(frames, axis=1))
+    w = log.t >= S["window_start_s"]
+    out = {}
+    for gi, (cname, ek) in enumerate(names):
+        rows = np.arange(B) + gi * B
+        m = episode_metrics(log.t, err[:, rows], S["threshold_m"], S["window_start_s"], S["min_hold_s"])
+        ok = np.isfinite(m["rmse_m"])
+        com = np.sqrt(np.nanmean(np.sum(bud["commanded"][w][:, rows] ** 2, -1), 0))
+        est = np.sqrt(np.nanmean(np.sum(bud["estimate"][w][:, rows] ** 2, -1), 0))
+        out.setdefault(cname, {"label": CONDITIONS[cname]["label"]})[ek] = {
+            "rmse_m": float(np.mean(m["rmse_m"][ok])) if ok.any() else None,
+            "rmse_m_std": float(np.std(m["rmse_m"][ok])) if ok.any() else None,
+            "max_error_m": float(np.mean(m["max_error_m"][ok])) if ok.any() else None,
+            "settled_fraction": float(np.mean(m["settled"])), "diverged_seeds": int((~ok).sum()),
+            "commanded_rmse_m": float(np.nanmean(com)), "estimate_rmse_m": float(np.nanmean(est)),
+        }
+    return out
+
+
+# ---------------------------------------------------------------------- report sections
+def report_models(rep, res):
+    mc = res["model_choice"]
+    rep.heading("Motion models chosen by held-out likelihood", 3)
+    rep.paragraph(f"Each filter's motion model and noise level is the candidate with the highest summed one-frame "
+                  f"predictive log-likelihood of the triangulated measurements on held-out episodes (seeds "
+                  f"{', '.join(map(str, mc['heldout_seeds']))}, never used in any table), not the closed-loop "
+                  "metric. Chosen: " + "; ".join(f"{k.upper()}: {v['motion']} q = {v['q']:g}"
+                                                 + (f", tau = {v['tau']:g} s" if v["motion"] == "singer" else "")
+                                                 for k, v in mc["chosen"].items()) + ".")
+    rows = []
+    for k, tab in mc["tables"].items():
+        for r in tab[:6]:
+            rows.append([k.upper(), r["motion"], f"{r['q']:g}", f"{r['tau']:g}" if r["motion"] == "singer" else "—",
+                         f"{r['loglik']:.1f} ± {r['loglik_std']:.1f}" if np.isfinite(r["loglik"]) else "diverged"])
+    rep.table(["filter", "model", "q", "tau (s)", "held-out log-likelihood (nats per episode)"], rows,
+              caption="Best candidates per filter (the full grid is in results.json).")
+    rep.paragraph("The particle filters cannot use the constant-acceleration or Singer models here: with the small "
+                  "jerk noise the likelihood prefers, resampling leaves a handful of distinct accelerations and the "
+                  "filter diverges (sample impoverishment; their held-out likelihood collapses, as the table shows). "
+                  "A Rao-Blackwellised or regularised particle filter would be the remedy; it is not built yet, so "
+                  "the particle filters keep the best constant-velocity model. An IMM is not built either.",
+                  cls="note")
+
+
+def report_budget(rep, res, plt):
+    bud = res["budget"]
+    names = {m["key"]: m["name"] for m in res["methods"] + res["ablations"]}
+    keys = [k for k in bud if k in names]
+    rep.heading("Error budget: where each method's error comes from", 3)
+    rows = []
+    for k in keys:
+        b = bud[k]
+        rows.append([names[k]] + [f"{b[p]['rmse_m'] * 1e3:.2f}" for p in BUDGET_PARTS]
+                    + [f"{b['commanded']['rmse_m'] * 1e3:.2f}", f"{b['total']['rmse_m'] * 1e3:.2f}",
+                       f"{b['sum_of_parts_m'] * 1e3:.2f}", f"{b['control_share']:.2f}"])
+    rep.table(["method"] + [f"{v} (mm)" for v in BUDGET_PARTS.values()]
+              + ["commanded target (mm)", "closed loop (mm)", "sum of parts (mm)", "closed / commanded"], rows,
+              caption="RMSE of each part of the tool-to-target error over t >= the window start, mean over seeds. "
+                      "The parts add up exactly as vectors; their RMSEs add up to at least the closed-loop RMSE "
+                      "(they partly cancel: a servo that does not follow a jittery reference removes some of its "
+                      "noise).")
+    fig, ax = plt.subplots(figsize=(12, 4.4))
+    x = np.arange(len(keys))
+    bottom = np.zeros(len(keys))
+    for p, lab in BUDGET_PARTS.items():
+        v = np.array([bud[k][p]["rmse_m"] * 1e3 for k in keys])
+        ax.bar(x, v, 0.6, bottom=bottom, label=lab)
+        bottom += v
+    ax.plot(x, [bud[k]["total"]["rmse_m"] * 1e3 for k in keys], "k_", ms=22, mew=2.5, label="closed-loop RMSE")
+    ax.set_xticks(x)
+    ax.set_xticklabels([names[k].replace(": ", ":\n").replace(" + ", "\n+ ")[:60] for k in keys], fontsize=6)
+    ax.set_ylabel("RMSE (mm)")
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_title("Error budget per method (stacked part RMSEs; black: the closed-loop RMSE)")
+    ax.legend(fontsize=7)
+    rep.figure(fig, "fig_error_budget", "Error budget: estimate at capture, prediction to the tick, IK/reference, "
+               "servo. The oracle and true-model KF rows bound what control and estimation can reach.")
+
+
+def report_conditions(rep, res, plt):
+    cond = res["conditions"]
+    ests = [k for k in next(iter(cond.values())) if k != "label"]
+    rep.heading("Conditions where a particle filter should win", 3)
+    rows = []
+    for cname, d in cond.items():
+        for ek in ests:
+            v = d[ek]
+            rmse = "diverged" if v["rmse_m"] is None else f"{v['rmse_m'] * 1e3:.2f} ± {v['rmse_m_std'] * 1e3:.2f}"
+            rows.append([d["label"], ek.upper(), rmse, f"{v['commanded_rmse_m'] * 1e3:.2f}",
+                         f"{v['estimate_rmse_m'] * 1e3:.2f}", f"{v['settled_fraction'] * 100:.0f}%"])
+    rep.table(["condition", "tracker", "closed-loop RMSE (mm)", "commanded target RMSE (mm)",
+               "estimate at capture RMSE (mm)", "settled < 5 mm"], rows,
+              caption="Every estimator (with its held-out-chosen motion model and the servo of the main table) under "
+                      "each condition; the particle filters' pixel likelihood models the condition (outlier mixture "
+                      "for wrong matches, Student-t for heavy tails), the UKF stays Gaussian. Mean ± std over seeds; "
+                      "all estimators see the same camera noise.")
+    fig, ax = plt.subplots(figsize=(11, 4))
+    cn = list(cond)
+    x = np.arange(len(cn))
+    for j, ek in enumerate(ests):
+        v = [cond[c][ek]["rmse_m"] * 1e3 if cond[c][ek]["rmse_m"] is not None else np.nan for c in cn]
+        s = [cond[c][ek]["rmse_m_std"] * 1e3 if cond[c][ek]["rmse_m_std"] is not None else 0 for c in cn]
+        ax.bar(x + (j - 1) * 0.27, v, 0.26, yerr=s, capsize=2, label=ek.upper())
+    ax.set_xticks(x)
+    ax.set_xticklabels(cn, fontsize=8)
+    ax.set_ylabel("closed-loop RMSE (mm)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    ax.set_title("Trackers under the conditions (mean ± std over seeds)")
+    rep.figure(fig, "fig_conditions", "Closed-loop RMSE of each tracker under each condition.")
