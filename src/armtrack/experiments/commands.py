@@ -23,27 +23,35 @@ def _progress_factory(quiet: bool):
     return prog, prog
 
 
+#: ``armtrack reproduce NAME``: the seed papers, ``all`` (those papers only) and the studies (by name only).
+REPRODUCE_NAMES = ["seed000", "seed002", "seed003", "all", "transfer"]
+
+
 @click.command(context_settings=CONTEXT)
-@click.argument("name", type=click.Choice(["seed000", "seed002", "seed003", "all"]))
+@click.argument("name", type=click.Choice(REPRODUCE_NAMES))
 @click.option("--out", "out", type=click.Path(file_okay=False), default="out", show_default=True,
               help="Output folder; results go to OUT/NAME/.")
 @click.option("--quick", is_flag=True, help="Smaller run (fewer seeds / iterations) for a fast check.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 def reproduce(name, out, quick, quiet):
-    """Reproduce a seed paper's experiment: results.json, report.html and figures.
+    """Reproduce a seed paper's experiment (or run a study): results.json, report.html and figures.
+
+    `all` runs the three seed papers (seed000, seed002, seed003) and writes
+    an index; the study `transfer` (issue 17: feedforward learnt on other
+    paths, leave one path out) is not part of `all` and runs only by name.
 
     \b
     Examples:
       armtrack reproduce seed002 --out out
       armtrack reproduce seed003 --out out
-      armtrack reproduce all --out out        # also writes out/index.html
+      armtrack reproduce all --out out        # the seed papers; also writes out/index.html
+      armtrack reproduce transfer --out out   # the study only (about 5 minutes; --quick < 1 minute)
     """
     from armtrack.experiments import reproduce as R
 
     out = Path(out)
-    names = list(R.REPRODUCTIONS) if name == "all" else [name]
-    if name == "all":
-        names = [n for n in names if n in R.available()]
+    # `all` is the seed papers only (R.REPRODUCTIONS), never the studies (R.STUDIES).
+    names = R.available() if name == "all" else [name]
     prog, ctx = _progress_factory(quiet)
     summary = {}
     if prog is not None:

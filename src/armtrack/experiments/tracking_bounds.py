@@ -82,16 +82,12 @@ class TrueModelKF:
         self.m = None
         self.P = None
 
-    def init_rows(self, B, rows, z, R, v_sigma0):
-        """Start rows ``rows`` at ``p = z`` (cov ``R``), ``v ~ N(0, v_sigma0² I)``."""
+    def init_rows(self, B, rows, m0, P0):
+        """Start rows ``rows`` at mean ``m0`` (b, 6), covariance ``P0`` (b, 6, 6)."""
         if self.m is None:
             self.m = np.zeros((B, 6))
             self.P = np.tile(np.eye(6), (B, 1, 1))
-        self.m[rows, :3] = z
-        self.m[rows, 3:] = 0.0
-        P0 = np.zeros((rows.size, 6, 6))
-        P0[:, :3, :3] = R
-        P0[:, 3:, 3:] = np.eye(3) * v_sigma0 ** 2
+        self.m[rows] = m0
         self.P[rows] = P0
 
     def predict(self):

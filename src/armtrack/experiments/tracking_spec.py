@@ -68,6 +68,10 @@ class TrackerSpec:
         Singer manoeuvre time constant, s (other models ignore it).
     feedforward : {"vel", "acc"}
         What the joint reference carries between frames (:data:`FEEDFORWARD`).
+    initiation : {"two_point", "single"}
+        How a filter starts (:func:`~armtrack.experiments.tracking_vision._initiation`):
+        from two consecutive points that agree (a gated two-point
+        difference) or from the first point.
     blend : bool
         With ``predict``, spread each frame's correction over one frame
         period (a C² reference, :meth:`VisionTrack._hold`) instead of jumping.
@@ -94,6 +98,7 @@ class TrackerSpec:
     tau: float = 1.0
     feedforward: str = "acc"
     blend: bool = True
+    initiation: str = "two_point"
     predict: bool = True
     extra_delay_s: float = 0.0
     robust: str = "gaussian"
@@ -111,6 +116,9 @@ class TrackerSpec:
             raise InputError("expected q >= 0", path="q")
         if not (np.isfinite(self.tau) and self.tau > 0):
             raise InputError("expected tau > 0 s", path="tau")
+        if self.initiation not in ("two_point", "single"):
+            raise InputError(f"expected initiation 'two_point' or 'single', got {self.initiation!r}",
+                             path="initiation")
         if self.feedforward not in FEEDFORWARD:
             raise InputError(f"expected feedforward 'vel' or 'acc', got {self.feedforward!r}", path="feedforward")
         if not (np.isfinite(self.extra_delay_s) and self.extra_delay_s >= 0):

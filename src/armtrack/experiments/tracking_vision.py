@@ -178,6 +178,53 @@ def _predictive_loglik(mot, mean, cov, tri, rows, rig, sigma_px):
     return out
 
 
+#: Gate of the two-point track initiation: the chi-square(3) quantile at 0.999.
+INIT_GATE = 16.27
+
+
+def _initiation(spec, rig, sigma_px, cand, tri, t_cap, pend):
+    """Which candidate rows start a track now, and their ``[p, v]`` prior ``(m0 (b, 6), C0 (b, 6, 6))``.
+
+    ``"single"``: the first triangulated point, ``v ~ N(0, v_sigma0² I)``.
+    ``"two_point"`` (M-of-N with M = N = 2): a row starts only when its point
+    agrees with the previous pending one, ``dᵀ (R₁ + R₂ + (v_σ0 Δt)² I)⁻¹ d <=``
+    :data:`INIT_GATE` for ``d = p₂ − p₁``, and then by two-point
+    differencing, ``p = p₂``, ``v = d / Δt`` with ``C_pp = R₂``,
+    ``C_pv = R₂ / Δt``, ``C_vv = (R₁ + R₂) / Δt²``.  A single wrong stereo
+    match can then not seed the filter (a particle filter with an outlier
+    mixture would otherwise explain every later frame's right image as an
+    outlier and keep the wrong depth).  Rows that fail replace the pending
+    point.
+    """
+    from armtrack.sensing import triangulation_covariance
+    rows = np.flatnonzero(cand)
+    R2 = triangulation_covariance(rig, tri[rows], sigma_px)
+    if spec.initiation == "single":
+        m0 = np.zeros((rows.size, 6))
+        C0 = np.zeros((rows.size, 6, 6))
+        m0[:, :3] = tri[rows]
+        C0[:, :3, :3] = R2
+        C0[:, 3:, 3:] = np.eye(3) * spec.v_sigma0 ** 2
+        return cand, (m0, C0)
+    dt = t_cap - pend["t"][rows]
+    have = np.isfinite(dt) & (dt > 0)
+    d = tri[rows] - pend["p"][rows]
+    S = R2 + pend["R"][rows] + ((spec.v_sigma0 * np.nan_to_num(dt)) ** 2 + 1e-18)[:, None, None] * np.eye(3)
+    g = np.einsum("bi,bi->b", np.nan_to_num(d), np.linalg.solve(S, np.nan_to_num(d)[..., None])[..., 0])
+    go = have & (g <= INIT_GATE)
+    wait = rows[~go]
+    pend["p"][wait], pend["R"][wait], pend["t"][wait] = tri[wait], R2[~go], t_cap
+    out = np.zeros_like(cand)
+    out[rows[go]] = True
+    h = dt[go][:, None, None]
+    m0 = np.concatenate([tri[rows[go]], d[go] / h[:, 0]], axis=-1)
+    C0 = np.zeros((go.sum(), 6, 6))
+    C0[:, :3, :3] = R2[go]
+    C0[:, :3, 3:] = C0[:, 3:, :3] = R2[go] / h
+    C0[:, 3:, 3:] = (R2[go] + pend["R"][rows[go]]) / h ** 2
+    return out, (m0, C0)
+
+
 def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rngs_est, truth=None) -> VisionTrack:
     """The vision side for B episodes: measurement, estimation, prediction, IK.
 
@@ -247,6 +294,7 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
     x_hold = np.zeros((B, 9))
     c_hold = np.zeros((B, 3, 3))
     q_prev = q0.copy()
+    pend = {"p": np.full((B, 3), np.nan), "R": np.zeros((B, 3, 3)), "t": np.full(B, np.nan)}
     acc = spec.feedforward == "acc"
     loglik = np.full((K, B), np.nan)
     prev = None
@@ -258,6 +306,9 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
         if ok.any():
             tri[ok] = triangulate(rig, zk[ok, :2], zk[ok, 2:], "optimal")
         new = ok & ~st
+        init = None
+        if kind not in ("raw", "oracle") and new.any():
+            new, init = _initiation(spec, rig, sigma_px, new, tri, meas.t_capture[k], pend)
         if kind == "raw":
             if ok.any():
                 x_hold[ok, :3] = tri[ok]
@@ -277,11 +328,11 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
             if ok.any():
                 rows_ok = np.flatnonzero(ok)
                 R = triangulation_covariance(rig, tri[rows_ok], sigma_px)
-                old = ~new[rows_ok]
+                old = st[rows_ok]
                 if old.any():
                     kf.update(rows_ok[old], tri[rows_ok[old]], R[old])
                 if new.any():
-                    kf.init_rows(B, rows_ok[~old], tri[rows_ok[~old]], R[~old], spec.v_sigma0)
+                    kf.init_rows(B, np.flatnonzero(new), *init)
             st = st | new
             x, P = (kf.pva(), kf.P[:, :3, :3]) if kf.m is not None else (x_hold, c_hold)
         else:
@@ -293,10 +344,8 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
                 dim = MOTION_DIM[spec.motion]
                 rows = np.flatnonzero(new)
                 m0 = np.zeros((rows.size, dim))
-                m0[:, :3] = tri[rows]
                 C0 = np.zeros((rows.size, dim, dim))
-                C0[:, :3, :3] = triangulation_covariance(rig, tri[rows], sigma_px)
-                C0[:, 3:6, 3:6] = np.eye(3) * spec.v_sigma0**2
+                m0[:, :6], C0[:, :6, :6] = init
                 if dim == 9:
                     C0[:, 6:, 6:] = np.eye(3) * 0.5**2
                 if state is None:

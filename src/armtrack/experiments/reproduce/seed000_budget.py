@@ -37,8 +37,9 @@ def choose_models(setup, base_specs, p_capture, *, quick=False, progress=None):
 
     The UKF scores the whole grid (cheap); each particle filter scores the
     constant-velocity sub-grid and the UKF's best model (the constant-
-    acceleration and Singer models with their small jerk noise starve a
-    particle filter of diversity in the acceleration, see the report).
+    acceleration and Singer models with their small jerk noise starve the
+    GSPF's and SIR's samples of diversity in the acceleration, see the
+    report; the regularized PF's kernel jitter keeps it).
     Returns ``(specs, tables)``.
     """
     grid = QUICK_GRID if quick else MOTION_GRID
@@ -48,7 +49,7 @@ def choose_models(setup, base_specs, p_capture, *, quick=False, progress=None):
     best_ukf, tables["ukf"] = select_motion(setup, base_specs["ukf"], pc, seeds, grid, progress=progress)
     out["ukf"] = best_ukf
     pf_grid = [g for g in grid if g[0] == "cv"] + [(best_ukf.motion, best_ukf.q, best_ukf.tau)]
-    for k in ("gspf", "sir"):
+    for k in ("gspf", "sir", "rpf"):
         out[k], tables[k] = select_motion(setup, base_specs[k], pc, seeds, tuple(dict.fromkeys(pf_grid)),
                                           progress=progress)
     return out, {"heldout_seeds": seeds, "tables": tables,
@@ -178,11 +179,15 @@ def report_models(rep, res):
                          f"{r['loglik']:.1f} ± {r['loglik_std']:.1f}" if np.isfinite(r["loglik"]) else "diverged"])
     rep.table(["filter", "model", "q", "tau (s)", "held-out log-likelihood (nats per episode)"], rows,
               caption="Best candidates per filter (the full grid is in results.json).")
-    rep.paragraph("The particle filters cannot use the constant-acceleration or Singer models here: with the small "
-                  "jerk noise the likelihood prefers, resampling leaves a handful of distinct accelerations and the "
-                  "filter diverges (sample impoverishment; their held-out likelihood collapses, as the table shows). "
-                  "A Rao-Blackwellised or regularised particle filter would be the remedy; it is not built yet, so "
-                  "the particle filters keep the best constant-velocity model. An IMM is not built either.",
+    rep.paragraph("The GSPF (4 x 250 samples) and the SIR filter (1,000 particles) cannot use the constant-"
+                  "acceleration or Singer models here: with the small jerk noise the likelihood prefers, the SIR's "
+                  "resampling leaves a handful of distinct accelerations (sample impoverishment) and the GSPF's "
+                  "weighted 9-D covariance from 250 samples collapses, and the filter diverges in some seeds "
+                  "(their held-out likelihood collapses, as the table shows; the GSPF works with 1,000 samples per "
+                  "component at 4x the cost). They keep the best constant-velocity model. The regularized PF "
+                  "(Musso-Oudjane-Le Gland kernel jitter after resampling) keeps its diversity and can use the "
+                  "model the UKF prefers. A Rao-Blackwellised PF (velocity and acceleration marginalised "
+                  "analytically) would be the principled remedy; it and an IMM are not built yet.",
                   cls="note")
 
 
@@ -244,7 +249,8 @@ def report_conditions(rep, res, plt):
     for j, ek in enumerate(ests):
         v = [cond[c][ek]["rmse_m"] * 1e3 if cond[c][ek]["rmse_m"] is not None else np.nan for c in cn]
         s = [cond[c][ek]["rmse_m_std"] * 1e3 if cond[c][ek]["rmse_m_std"] is not None else 0 for c in cn]
-        ax.bar(x + (j - 1) * 0.27, v, 0.26, yerr=s, capsize=2, label=ek.upper())
+        wd = 0.8 / len(ests)
+        ax.bar(x + (j - (len(ests) - 1) / 2) * wd, v, wd * 0.95, yerr=s, capsize=2, label=ek.upper())
     ax.set_xticks(x)
     ax.set_xticklabels(cn, fontsize=8)
     ax.set_ylabel("closed-loop RMSE (mm)")
