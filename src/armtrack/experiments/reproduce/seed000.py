@@ -72,7 +72,6 @@ SETTINGS = {
                 "servo_acceleration_feedforward": True},
     "gspf": {"n_components": 4, "n_samples": 250},
     "sir": {"n_particles": 1000, "resampler": "systematic", "ess_threshold": 0.5},
-    "rpf": {"n_particles": 1000, "bandwidth_scale": 1.0},
     "servo": {"omega_rad_s": 20.0, "law": "M(q)(3w^2 e + 3w e' + w^3 int e) + C qd + g, nominal model, "
               "|int e| <= 0.02 rad s"},
     "ilc": {"trials": 8, "gamma_p": "max(0.3, 0.8^k) at trial k", "q_cutoff_hz": 2.0, "period_s": 0.01,
@@ -106,7 +105,6 @@ def _specs(S, chosen=None, target=None):
         "gspf": TrackerSpec("GSPF + prediction", "gspf", q=q, options=dict(S["gspf"])),
         "sir": TrackerSpec("SIR + prediction", "sir", q=q, options=dict(S["sir"])),
         "ukf": TrackerSpec("UKF + prediction", "ukf", q=q),
-        "rpf": TrackerSpec("regularized PF + prediction", "regularized", q=q, options=dict(S["rpf"])),
     }
     if chosen:
         sp = {k: replace(v, motion=chosen[k].motion, q=chosen[k].q, tau=chosen[k].tau) for k, v in sp.items()}
@@ -303,7 +301,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         gm, ge = episode_rngs(seeds)
         tracks[k] = run_vision(setup, sp, pc, gm, ge, truth=x_cap)
     timing = {}
-    for i, k in enumerate(("gspf", "sir", "rpf", "ukf", "raw")):
+    for i, k in enumerate(("gspf", "sir", "ukf", "raw")):
         prog(0.3 + 0.02 * i, 1, f"timing (B = 1): {specs[k].name}")
         timing[k] = _timing(setup, specs[k], pc, seeds, S["timing_seeds"])
 
@@ -311,7 +309,6 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     plan = [  # (key, label, tracker, controller, in main table?)
         ("gspf", "PF tracker: GSPF (paper eqs. 19-28) + prediction", "gspf", "ct", True),
         ("sir", "PF tracker: SIR + prediction", "sir", "ct", True),
-        ("rpf", "PF tracker: regularized PF + prediction", "rpf", "ct", True),
         ("ukf", "UKF tracker + prediction", "ukf", "ct", True),
         ("jac", "[9] joint-angle compensation", "raw", "jac", True),
         ("arc", "[10] adaptive robust control", "raw", "arc", True),
@@ -350,7 +347,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     ilc_s = time.perf_counter() - t0
 
     # ---- metrics --------------------------------------------------------------------------------
-    est_kind = {"gspf": "gspf", "sir": "sir", "rpf": "rpf", "ukf": "ukf", "raw": "raw", "gspf_nopred": "gspf", "gspf_s6": "gspf",
+    est_kind = {"gspf": "gspf", "sir": "sir", "ukf": "ukf", "raw": "raw", "gspf_nopred": "gspf", "gspf_s6": "gspf",
                 "oracle": "raw", "true_kf": "raw"}     # the bounds are timed as what they replace (no filter)
     methods, ablations = [], []
     for i, (key, label, trk, ck, main) in enumerate(plan):
@@ -377,7 +374,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     kk = np.round(np.nan_to_num(t_cap) * rig.frame_rate).astype(int)
     pcap_true[okc] = pc[kk[okc]]
     est = {}
-    for k in ("gspf", "sir", "rpf", "ukf", "raw"):
+    for k in ("gspf", "sir", "ukf", "raw"):
         tr = tracks[k]
         d = tr.p_est - pcap_true
         sd = np.sqrt(np.einsum("kbii->kbi", tr.cov_est))
@@ -419,7 +416,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
 
     def _truth_of(name):
         return _episode_truth(target if name == "cosine" else make_target(name), setup.frame_times, t_log, seeds)
-    conditions = B0.run_conditions(setup, {k: specs[k] for k in ("gspf", "sir", "rpf", "ukf")}, _truth_of, seeds, S, plant,
+    conditions = B0.run_conditions(setup, {k: specs[k] for k in ("gspf", "sir", "ukf")}, _truth_of, seeds, S, plant,
                                    dt=dt, log_every=le,
                                    progress=lambda d, tot, txt: prog(0.8 + 0.08 * d / max(tot, 1), 1, txt))
     conditions_s = time.perf_counter() - t0
@@ -624,7 +621,7 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
     rep.figure(fig, "fig6_trajectory", "True target, triangulated points, GSPF estimate and tool path (seed 0).")
 
     # ---- Fig. 7: comparison
-    main_keys = ["gspf", "sir", "rpf", "ukf", "jac", "arc", "adrc", "oracle"]
+    main_keys = ["gspf", "sir", "ukf", "jac", "arc", "adrc", "oracle"]
     labels = {p[0]: p[1] for p in plan}
     fig, ax = plt.subplots(1, 2, figsize=(13, 4.8))
     ax[0].plot(p_log[:, b0, 1], p_log[:, b0, 0], "k-", lw=2.5, label="target")

@@ -37,9 +37,8 @@ def choose_models(setup, base_specs, p_capture, *, quick=False, progress=None):
 
     The UKF scores the whole grid (cheap); each particle filter scores the
     constant-velocity sub-grid and the UKF's best model (the constant-
-    acceleration and Singer models with their small jerk noise starve the
-    GSPF's and SIR's samples of diversity in the acceleration, see the
-    report; the regularized PF's kernel jitter keeps it).
+    acceleration and Singer models starve their samples of diversity in
+    velocity and acceleration, see the report).
     Returns ``(specs, tables)``.
     """
     grid = QUICK_GRID if quick else MOTION_GRID
@@ -49,7 +48,7 @@ def choose_models(setup, base_specs, p_capture, *, quick=False, progress=None):
     best_ukf, tables["ukf"] = select_motion(setup, base_specs["ukf"], pc, seeds, grid, progress=progress)
     out["ukf"] = best_ukf
     pf_grid = [g for g in grid if g[0] == "cv"] + [(best_ukf.motion, best_ukf.q, best_ukf.tau)]
-    for k in ("gspf", "sir", "rpf"):
+    for k in ("gspf", "sir"):
         out[k], tables[k] = select_motion(setup, base_specs[k], pc, seeds, tuple(dict.fromkeys(pf_grid)),
                                           progress=progress)
     return out, {"heldout_seeds": seeds, "tables": tables,
@@ -180,14 +179,17 @@ def report_models(rep, res):
     rep.table(["filter", "model", "q", "tau (s)", "held-out log-likelihood (nats per episode)"], rows,
               caption="Best candidates per filter (the full grid is in results.json).")
     rep.paragraph("The GSPF (4 x 250 samples) and the SIR filter (1,000 particles) cannot use the constant-"
-                  "acceleration or Singer models here: with the small jerk noise the likelihood prefers, the SIR's "
-                  "resampling leaves a handful of distinct accelerations (sample impoverishment) and the GSPF's "
-                  "weighted 9-D covariance from 250 samples collapses, and the filter diverges in some seeds "
-                  "(their held-out likelihood collapses, as the table shows; the GSPF works with 1,000 samples per "
-                  "component at 4x the cost). They keep the best constant-velocity model. The regularized PF "
-                  "(Musso-Oudjane-Le Gland kernel jitter after resampling) keeps its diversity and can use the "
-                  "model the UKF prefers. A Rao-Blackwellised PF (velocity and acceleration marginalised "
-                  "analytically) would be the principled remedy; it and an IMM are not built yet.",
+                  "acceleration or Singer model the UKF prefers: they diverge in some seeds and their held-out "
+                  "likelihood collapses (table). The cause, measured on a linear test (position measured with 2 mm "
+                  "noise, CA model): the bootstrap proposal moves the particles blind to the measurement, the "
+                  "sharp stereo likelihood keeps only a cloud of 0.3-2 mm, and a cloud whose velocity or "
+                  "acceleration is wrong drifts away faster than selection can move it (about one cloud width per "
+                  "frame), with the ESS looking healthy; even q = 1 m^2/s^5 does not save it. The GSPF works with "
+                  "1,000 samples per component at 4x the cost, the regularized PF in some seeds only. A proposal "
+                  "that uses the measurement (an unscented / Gaussian-sum proposal) or a Rao-Blackwellised PF "
+                  "(velocity and acceleration marginalised by Kalman steps) is the principled remedy; neither, nor "
+                  "an IMM, is built yet, so the particle filters keep their best constant-velocity model, and the "
+                  "budget shows what that costs them: the prediction part.",
                   cls="note")
 
 
