@@ -45,12 +45,41 @@ def test_results_contract(quick_runs):
     assert set(doc["other_targets"]) == {"helix", "figure8", "lissajous", "singer"}
 
 
+def test_budget_bounds_and_conditions(quick_runs):
+    """The error budget adds up, the bound rows bound, every condition has every estimator."""
+    _, d, _, _ = quick_runs
+    doc = json.loads((d / "results.json").read_text())
+    bud = doc["budget"]
+    keys = {m["key"] for m in doc["methods"]}
+    assert {"oracle", "true_kf", "gspf", "sir", "ukf", "ilc"} <= keys <= set(bud)
+    for k, b in bud.items():
+        parts = [b[p]["rmse_m"] for p in ("estimate", "prediction", "reference", "servo")]
+        # Minkowski: the RMSE of a sum of parts is at most the sum of their RMSEs (per episode, then averaged)
+        assert b["total"]["rmse_m"] <= sum(parts) * (1 + 1e-9), k
+        assert b["commanded"]["rmse_m"] <= (parts[0] + parts[1]) * (1 + 1e-9), k
+    by = {m["key"]: m for m in doc["methods"]}
+    # the oracle has no estimation error; its residual is prediction truncation and servo error only
+    assert bud["oracle"]["estimate"]["rmse_m"] == 0.0
+    assert by["oracle"]["rmse_m"] < 0.5e-3
+    # the true-model KF beats every tracker that must learn the motion from the pixels
+    for k in ("gspf", "sir", "ukf"):
+        assert by["true_kf"]["rmse_m"] < by[k]["rmse_m"], k
+    assert set(doc["model_choice"]["chosen"]) == {"gspf", "sir", "ukf"}
+    cond = doc["conditions"]
+    assert set(cond) == {"nominal", "outliers", "occlusion", "drops", "manoeuvre", "student_t"}
+    for c in cond.values():
+        assert {"gspf", "sir", "ukf"} <= set(c)
+    for k, g in doc["goals"].items():
+        assert set(g["meets"]) == {"control_share <= 1.3", "rmse <= 2.5 mm",
+                                   "settled < 5 mm within 3 s in >= 95% of seeds"}
+
+
 def test_report_images_exist(quick_runs):
     _, d, _, _ = quick_runs
     html = (d / "report.html").read_text()
     imgs = re.findall(r'<img src="([^"]+)"', html)
     for name in ("fig6_trajectory.png", "fig7_comparison.png", "fig8_tracking_time.png", "fig_estimator_error.png",
-                 "fig_other_targets.png"):
+                 "fig_other_targets.png", "fig_error_budget.png", "fig_conditions.png"):
         assert name in imgs
     for name in imgs:
         assert (d / name).is_file() and (d / name).stat().st_size > 1000
