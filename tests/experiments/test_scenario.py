@@ -179,6 +179,23 @@ def test_tracking_scenario_runs_and_round_trips(tmp_path):
     assert {k: v for k, v in m2.items() if k not in timing} == {k: v for k, v in m.items() if k not in timing}
 
 
+def test_tracking_scenario_with_the_conditions_fields(tmp_path):
+    """A scenario sets the new camera conditions and tracker fields, and they reach the run."""
+    import copy
+    d = copy.deepcopy(TRACK)
+    d["camera"] = {"sigma_px": 0.5, "latency_frames": 1, "p_drop": 0.0, "noise": "student_t", "nu": 4.0,
+                   "p_mismatch": 0.2, "mismatch_px": [3.0, 6.0], "occlusion_rate": 0.5, "occlusion_s": 0.2}
+    d["estimator"] = {"type": "ukf", "motion": "singer", "q": 0.02, "tau": 2.0, "feedforward": "vel",
+                      "blend": False, "initiation": "single"}
+    from armtrack.experiments.build import build
+    sc = build(load_scenario_dict(_write(tmp_path, d)), B=2)
+    imp = sc.vision["setup"].imperfections
+    assert (imp.noise, imp.nu, imp.p_mismatch, imp.mismatch_px) == ("student_t", 4.0, 0.2, (3.0, 6.0))
+    assert (imp.occlusion_rate, imp.occlusion_s) == (0.5, 0.2)
+    tr = sc.vision["track"]
+    assert not tr.blend.any() and np.all(tr.qdd_ref == 0.0)          # blend off, first-order hold
+
+
 @pytest.mark.parametrize("mod,where,msg", [
     ({"reference": {"type": "helix"}}, "reference", "exactly one"),
     ({"target": {"type": "spiral"}}, "target.type", "unknown target"),
@@ -186,6 +203,11 @@ def test_tracking_scenario_runs_and_round_trips(tmp_path):
     ({"camera": {"fps": -1.0}}, "camera.fps", "> 0"),
     ({"camera": {"p_drop": 2.0}}, "camera.p_drop", "<= 1"),
     ({"estimator": {"options": {"n_particles": 0}}}, "estimator.options.n_particles", ">= 1"),
+    ({"camera": {"mismatch_px": [8.0, 2.0]}}, "camera.mismatch_px", "lo <= hi"),
+    ({"camera": {"noise": "cauchy"}}, "camera.noise", "expected one of"),
+    ({"camera": {"occlusion_s": 0.0}}, "camera.occlusion_s", "> 0"),
+    ({"estimator": {"feedforward": "jerk"}}, "estimator.feedforward", "expected one of"),
+    ({"estimator": {"type": "oracle"}}, "estimator.type", "expected one of"),
 ])
 def test_bad_tracking_scenarios(tmp_path, mod, where, msg):
     import copy

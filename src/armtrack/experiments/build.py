@@ -145,7 +145,8 @@ class TargetTruth:
 
 def _build_tracking(spec: ScenarioSpec, robot, B):
     """The vision side of a tracking scenario: the joint reference from the camera and estimator."""
-    from armtrack.experiments.tracking import TrackerSpec, TrackingSetup, initial_configuration, run_vision_episodes
+    from armtrack.experiments.schema_tracking import tracker_spec
+    from armtrack.experiments.tracking import TrackingSetup, initial_configuration, run_vision_episodes
     from armtrack.sensing import Imperfections, stereo_rig
 
     cam, es, ini = spec.camera, spec.estimator, spec.initial
@@ -159,11 +160,11 @@ def _build_tracking(spec: ScenarioSpec, robot, B):
         q0 = initial_configuration(robot, x0, q_seed=None if ini.ik_guess is None else list(ini.ik_guess))
     rig = stereo_rig(baseline=cam.baseline, frame_rate=cam.fps)
     imp = Imperfections(sigma_px=cam.sigma_px, quantize=cam.quantize, latency_frames=cam.latency_frames,
-                        p_drop=cam.p_drop, p_outlier=cam.p_outlier)
+                        p_drop=cam.p_drop, p_outlier=cam.p_outlier, noise=cam.noise, nu=cam.nu,
+                        p_mismatch=cam.p_mismatch, mismatch_px=tuple(cam.mismatch_px),
+                        occlusion_rate=cam.occlusion_rate, occlusion_s=cam.occlusion_s)
     setup = TrackingSetup(robot, rig, imp, spec.duration, q0, offset=offset)
-    tspec = TrackerSpec(name=es.type, estimator=es.type, motion=es.motion, q=es.q,
-                        predict=es.predict, extra_delay_s=es.extra_delay_s, robust=es.robust,
-                        options=thaw(es.options))
+    tspec = tracker_spec(es)
     p_capture = truth.at(setup.frame_times)
     track = run_vision_episodes(setup, tspec, p_capture, [spec.seed + b for b in range(B)])
     return track.reference(), None, q0, {"track": track, "truth": truth, "setup": setup}

@@ -98,12 +98,22 @@ def parse_tracking(V: Checker, d: dict, robot) -> dict:
         p_drop=V.num(C("p_drop"), "camera.p_drop", lo=0, hi=1),
         p_outlier=V.num(C("p_outlier"), "camera.p_outlier", lo=0, hi=1),
         quantize=V.boolean(C("quantize"), "camera.quantize"),
+        noise=V.choice(C("noise"), "camera.noise", ("gaussian", "student_t")),
+        nu=V.num(C("nu"), "camera.nu", lo=0, lo_open=True),
+        p_mismatch=V.num(C("p_mismatch"), "camera.p_mismatch", lo=0, hi=1),
+        mismatch_px=_mismatch(V, C("mismatch_px")),
+        occlusion_rate=V.num(C("occlusion_rate"), "camera.occlusion_rate", lo=0),
+        occlusion_s=V.num(C("occlusion_s"), "camera.occlusion_s", lo=0, lo_open=True),
     )
     es = V.table(d.get("estimator", {}), "estimator", _keys(EstimatorSpec))
     E = lambda k: es.get(k, toml_default(EstimatorSpec, k))   # noqa: E731
     est = {"type": V.choice(E("type"), "estimator.type", names("estimator")),
            "motion": V.choice(E("motion"), "estimator.motion", names("motion")),
            "q": V.num(E("q"), "estimator.q", lo=0),
+           "tau": V.num(E("tau"), "estimator.tau", lo=0, lo_open=True),
+           "feedforward": V.choice(E("feedforward"), "estimator.feedforward", ("vel", "acc")),
+           "blend": V.boolean(E("blend"), "estimator.blend"),
+           "initiation": V.choice(E("initiation"), "estimator.initiation", ("two_point", "single")),
            "predict": V.boolean(E("predict"), "estimator.predict"),
            "extra_delay_s": V.num(E("extra_delay_s"), "estimator.extra_delay_s", lo=0, hi=10.0),
            "robust": V.choice(E("robust"), "estimator.robust", names("robust"))}
@@ -122,16 +132,30 @@ def parse_tracking(V: Checker, d: dict, robot) -> dict:
     return {"target": target, "camera": camera, "estimator": estimator}
 
 
+def _mismatch(V, v):
+    lo, hi = V.vec(list(v), "camera.mismatch_px", 2)
+    if not (0 <= lo <= hi):
+        raise V.err("camera.mismatch_px", f"expected 0 <= lo <= hi px, got [{lo:g}, {hi:g}]")
+    return (float(lo), float(hi))
+
+
+def tracker_spec(es: EstimatorSpec):
+    """The :class:`~armtrack.experiments.tracking_spec.TrackerSpec` of an ``[estimator]`` table."""
+    from armtrack.experiments.schema_checks import thaw
+    from armtrack.experiments.tracking_spec import TrackerSpec
+    return TrackerSpec(name=es.type, estimator=es.type, motion=es.motion, q=es.q, tau=es.tau,
+                       feedforward=es.feedforward, blend=es.blend, initiation=es.initiation, predict=es.predict,
+                       extra_delay_s=es.extra_delay_s, robust=es.robust, options=thaw(es.options))
+
+
 def _check_estimator(V, es: EstimatorSpec, cam: CameraSpec) -> None:
     """Build the filter the run would build (nothing runs): its errors belong to this file."""
     if es.type == "raw":
         return
-    from armtrack.experiments.tracking_spec import TrackerSpec
     from armtrack.experiments.tracking_vision import check_tracker
     from armtrack.sensing import stereo_rig
 
-    spec = TrackerSpec(name=es.type, estimator=es.type, motion=es.motion, q=es.q, predict=es.predict,
-                       extra_delay_s=es.extra_delay_s, robust=es.robust, options=dict(es.options))
+    spec = tracker_spec(es)
     try:
         check_tracker(spec, stereo_rig(baseline=cam.baseline, frame_rate=cam.fps), max(cam.sigma_px, 0.05))
     except InputError as e:

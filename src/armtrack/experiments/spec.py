@@ -68,7 +68,8 @@ def names(kind: str) -> tuple:
         return tuple(DISTURBANCES)
     if kind == "estimator":
         from armtrack.experiments.tracking_spec import ESTIMATOR_KINDS
-        return ESTIMATOR_KINDS
+        # the bound rows (oracle, true-model KF) need the truth / the target's model: reproductions only
+        return tuple(k for k in ESTIMATOR_KINDS if k not in ("oracle", "true_kf"))
     if kind == "motion":
         from armtrack.experiments.tracking_spec import MOTIONS
         return tuple(MOTIONS)
@@ -201,8 +202,15 @@ class CameraSpec:
     sigma_px: float = _f(0.5, type="number >= 0", unit="px", doc="pixel noise")
     latency_frames: int = _f(2, type="integer", valid="[0, 1000]")
     p_drop: float = _f(0.02, type="number", valid="[0, 1]", doc="probability a frame is lost")
-    p_outlier: float = _f(0.0, type="number", valid="[0, 1]")
+    p_outlier: float = _f(0.0, type="number", valid="[0, 1]", doc="probability a detection is uniform over the image")
     quantize: bool = _f(False, type="bool", doc="round pixels to integers")
+    noise: str = _f("gaussian", type="string", valid="gaussian, student_t", doc="pixel noise distribution")
+    nu: float = _f(3.0, type="number > 0", doc="Student-t degrees of freedom (noise = student_t)")
+    p_mismatch: float = _f(0.0, type="number", valid="[0, 1]", doc="probability of a wrong stereo match per frame")
+    mismatch_px: tuple = _f((2.0, 8.0), type="2 numbers", unit="px", valid="0 <= lo <= hi",
+                            doc="disparity error of a wrong match, uniform in [lo, hi], random sign")
+    occlusion_rate: float = _f(0.0, type="number >= 0", unit="1/s", doc="occlusion bursts per second")
+    occlusion_s: float = _f(1.0, type="number > 0", unit="s", doc="length of an occlusion burst")
 
 
 @dataclass(frozen=True)
@@ -212,7 +220,14 @@ class EstimatorSpec:
     type: str = _f("gspf", type="string", valid="estimator",
                    doc="raw: triangulation, no filter; kf (linear) cannot use stereo pixels: ekf or ukf")
     motion: str = _f("cv", type="string", valid="motion")
-    q: float = _f(0.02, type="number >= 0", unit="m^2/s^3 (cv), m^2/s^5 (ca)", doc="motion-model noise density")
+    q: float = _f(0.02, type="number >= 0", unit="m^2/s^3 (cv), m^2/s^5 (ca), m^2/s^4 (singer)",
+                  doc="motion-model noise density (singer: the acceleration variance)")
+    tau: float = _f(1.0, type="number > 0", unit="s", doc="Singer manoeuvre time constant")
+    feedforward: str = _f("acc", type="string", valid="vel, acc",
+                          doc="joint rates the reference carries between frames")
+    blend: bool = _f(True, type="bool", doc="C2 blend of consecutive frames' predictions (no jumps)")
+    initiation: str = _f("two_point", type="string", valid="two_point, single",
+                         doc="gated two-point track start, or from the first point")
     predict: bool = _f(True, type="bool", doc="compensate the latency by prediction")
     extra_delay_s: float = _f(0.0, type="number", unit="s", valid="[0, 10]")
     robust: str = _f("gaussian", type="string", valid="robust", doc="pixel likelihood of the particle filters")

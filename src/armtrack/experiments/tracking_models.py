@@ -39,10 +39,8 @@ def heldout_loglik(setup, spec, p_capture, seeds, *, window_start=1.0, stream=0)
     Returns ``(mean, std, n_frames)``: per-episode sums averaged over the
     held-out ``seeds`` (and their spread), and the frames scored per episode.
     """
-    from armtrack.experiments.tracking_vision import run_vision
-    # the pipeline's seed rule: sensor SeedSequence([seed, stream, 0]), filter [seed, stream, 1]
-    gm = [np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 0])) for s in seeds]
-    ge = [np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 1])) for s in seeds]
+    from armtrack.experiments.tracking_vision import episode_rngs, run_vision
+    gm, ge = episode_rngs(seeds, stream)
     tr = run_vision(setup, replace(spec, predict=False), p_capture, gm, ge)
     w = tr.t >= window_start
     ll = tr.loglik[w]

@@ -21,7 +21,7 @@ from armtrack.experiments.tracking_spec import (MOTION_DIM, MOTIONS, TOOL_DOWN, 
 from armtrack.robot import kinematics as kin
 from armtrack.robot.ik import ik_lm
 
-__all__ = ["target_truth", "predict_state", "predict_pva", "check_tracker", "run_vision", "run_vision_episodes",
+__all__ = ["target_truth", "predict_state", "predict_pva", "episode_rngs", "check_tracker", "run_vision", "run_vision_episodes",
            "initial_configuration"]
 
 
@@ -403,6 +403,17 @@ def rig_center_default(rig):
     return DEFAULT_RIG_TARGET
 
 
+def episode_rngs(seeds, stream: int = 0):
+    """The pipeline's seed rule: (sensor, filter) generator lists, ``SeedSequence([seed, stream, 0 | 1])``.
+
+    Every tracker run with the same seeds and stream sees the same camera
+    noise (common random numbers); streams separate independent runs.
+    """
+    gm = [np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 0])) for s in seeds]
+    ge = [np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 1])) for s in seeds]
+    return gm, ge
+
+
 def run_vision_episodes(setup: TrackingSetup, spec: TrackerSpec, p_capture, seeds, stream: int = 0,
                         truth=None) -> VisionTrack:
     """:func:`run_vision` one episode at a time (per-episode timing), stacked.
@@ -414,8 +425,7 @@ def run_vision_episodes(setup: TrackingSetup, spec: TrackerSpec, p_capture, seed
     """
     tracks = []
     for b, s in enumerate(seeds):
-        gm = np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 0]))
-        ge = np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 1]))
+        (gm,), (ge,) = episode_rngs([s], stream)
         tracks.append(run_vision(setup, spec, p_capture[:, b:b + 1], [gm], [ge],
                                  None if truth is None else truth[:, b:b + 1]))
     return concat_tracks(tracks)

@@ -35,6 +35,7 @@ from armtrack.experiments.reproduce import seed000_budget as B0
 from armtrack.experiments.tracking import (Group, PassThrough, PassThroughParams, PositionServoParams, TrackerSpec, TrackingSetup, concat_tracks, episode_metrics,
                                            initial_configuration, run_vision, run_vision_episodes,
                                            simulate_groups, target_truth, tool_target_error)
+from armtrack.experiments.tracking_vision import episode_rngs
 from armtrack.fileio import atomic_write_text
 
 __all__ = ["run", "PAPER", "SETTINGS", "episode_rngs"]
@@ -88,13 +89,6 @@ QUICK = {"duration_s": 3.0, "seeds": 3, "timing_seeds": 1, "ilc_trials": 2, "win
 OTHER_TARGET_OPTIONS = {"singer": {"sigma_a": 0.005, "tau": 2.0}}
 
 OTHER_TARGETS = ("helix", "figure8", "lissajous", "singer")
-
-
-def episode_rngs(seeds, stream: int = 0):
-    """(sensor, filter) generator lists: ``SeedSequence([seed, stream, 0 | 1])`` per episode."""
-    gm = [np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 0])) for s in seeds]
-    ge = [np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 1])) for s in seeds]
-    return gm, ge
 
 
 def _specs(S, chosen=None, target=None):

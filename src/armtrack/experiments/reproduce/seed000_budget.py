@@ -113,7 +113,7 @@ def run_conditions(setup, specs, target_truth_fn, seeds, S, plant, *, dt, log_ev
     estimators of a condition see the same camera noise (stream 3).
     Returns ``{condition: {estimator: metrics + commanded/estimate RMSE}}``.
     """
-    from armtrack.experiments.reproduce.seed000 import episode_rngs
+    from armtrack.experiments.tracking_vision import episode_rngs
     from armtrack.sensing import Imperfections
     from armtrack.trajectory import make_target
     from armtrack.experiments.tracking_budget import error_budget as _eb
