@@ -54,6 +54,22 @@ inherited: a subclass may change ``step``):
     which is what the first tick sees, the fused loop having no sensor
     delay) and whether the law reads the model ``Pc``.
 
+``FUSED_CLOSED_FORMS`` (optional)
+    The closed forms (``robot.closed_form.kind``, e.g. ``"liu2link"``) the
+    law reads in ``Pc`` (then packed in that closed form's layout of
+    :func:`~armtrack.robot._dynamics_numba.pack_params`; ``fused_setup``
+    tells the law which layout it gets, through ``G``).  Without it a
+    closed-form controller model makes ``fast="auto"`` fall back to NumPy.
+
+``fused_error(params, robot, Z, b, t) -> Exception | None`` (optional)
+    A law stops its episode on purpose by writing NaN into ``u`` (the loop
+    reports a non-finite derivative at that tick), leaving the cause in its
+    state.  When episode ``b`` stopped at time ``t``, the simulator calls
+    this with the episode's final state row ``Z`` and the controller's
+    ``robot``; an exception returned is raised instead of the
+    :class:`~armtrack.errors.DivergenceError` -- the error the NumPy
+    ``step`` raises there (e.g. a singular task Jacobian).
+
 Laws are called through a function pointer (Numba's first-class
 ``FunctionType``), so the loop is compiled once, cached on disk, and does
 not recompile for a new family; a call costs a few nanoseconds.
@@ -77,7 +93,7 @@ LAW_SIG = types.void(types.float64, types.float64, _V, _V, _V, _V, _V, _V, types
 LAW_TYPE = types.FunctionType(LAW_SIG)
 
 #: Scratch floats per joint given to a law (``S``).
-SCRATCH_PER_JOINT = 16
+SCRATCH_PER_JOINT = 32
 
 
 @dataclass(frozen=True, eq=False)

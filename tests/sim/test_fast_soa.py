@@ -113,6 +113,32 @@ def test_batched_plant_and_controller_inertials_equal_numpy_path(puma, layout, k
         np.testing.assert_allclose(getattr(b, k), getattr(a, k), rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("kernel", ["episode", "soa"])
+@pytest.mark.parametrize("fam,params", [(ComputedTorque, dict(Kd=20.0, friction_comp=True)),
+                                        (PD, dict(Kd=10.0, gravity_comp=True))])
+def test_payload_steps_equal_numpy_path(puma, layout, kernel, fam, params):
+    """Payload steps (per-episode mass, one replacing the other, one mid-chunk): the fused loop
+    swaps the plant's rows at the step, both kernels equal the NumPy path; the log gets the payload."""
+    from armtrack.sim import PayloadStep
+    rng = np.random.default_rng(6)
+    B = 20
+    q0, Kp = _batch(rng, B, 6, Q0P)
+    P = (ComputedTorqueParams if fam is ComputedTorque else PDParams)(Kp=Kp, **params)
+    ev = [PayloadStep(0.0123, rng.uniform(0.0, 3.0, B), com=(0.0, 0.0, 0.05)), PayloadStep(0.04, 1.0)]
+    kw = dict(q0=q0, duration=0.06, log_every=4, log_tool=False, disturbances=ev)
+    ref = sine_ref(Q0P, 0.3, W)
+    a = simulate(puma, fam, P, ref, fast=False, **kw)
+    layout(kernel)
+    b = simulate(puma, fam, P, ref, fast=True, **kw)
+    assert b.meta["fast"] and not a.meta["fast"]
+    for k in FIELDS:
+        np.testing.assert_allclose(getattr(b, k), getattr(a, k), rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(b.extra["payload"], a.extra["payload"])
+    c = simulate(puma, fam, P, ref, fast=True, **{**kw, "disturbances": ()})
+    assert np.abs(c.qdd[4] - b.qdd[4]).max() > 1e-3                   # from step 13 on: the payload acts
+    np.testing.assert_array_equal(c.q[:4], b.q[:4])
+
+
 def test_from_packed_matches_the_shared_packing(puma):
     """The SoA kernel's inputs are read from the shared flat packing of robot._dynamics_numba."""
     from armtrack.robot import _dynamics_numba as NB

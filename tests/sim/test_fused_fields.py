@@ -15,6 +15,8 @@ import pytest
 from armtrack.control.base import get_controller, registered_controllers
 from armtrack.control.basic import PD, PDParams
 from armtrack.control.task_pd import TaskReference
+from armtrack.control.task_space import task_reference
+from armtrack.robot.io import load_zoo
 from armtrack.robot.kinematics import fkine
 from armtrack.errors import InputError
 from armtrack.sim import KinematicPlant, RigidBodyPlant, simulate
@@ -33,14 +35,30 @@ FIELDS = ("q", "qd", "qdd", "tau")
 #: take the family out of this set knowingly.
 EXPECTED_FUSED = {"pd", "computed_torque", "pid", "sliding_mode", "adaptive_robust", "adrc",
                   "adrc_velocity", "joint_angle_compensation", "ilc_feedforward", "task_pd_clik",
-                  "task_pd_rac"}
+                  "task_pd_rac", "task_space_ct", "rbf_task_space"}
+
+#: Families of seed 002, run on its arm planar2_liu (closed-form dynamics, square
+#: 2 x 2 task Jacobian) instead of puma560.
+CLOSED_FORM = {"task_space_ct", "rbf_task_space"}
 
 #: Perturbed values for fields whose generic perturbation (x 1.5 + 1) has no
 #: effect in this 30 ms run: an infinite or never-reached limit, a None default.
 PERTURB = {("pid", "i_limit"): 1e-5, ("adaptive_robust", "rho_max"): 1e-4,
            ("adaptive_robust", "rho0"): 3.0, ("adrc", "b0"): 0.5, ("adrc_velocity", "b0"): 0.5,
            ("task_pd_clik", "period"): 2e-3, ("ilc_feedforward", "period"): 2e-3,
-           ("joint_angle_compensation", "i_limit"): 1e-5}
+           ("joint_angle_compensation", "i_limit"): 1e-5,
+           ("task_space_ct", "form"): "linearizing", ("task_space_ct", "smooth_eps"): 0.05,
+           ("task_space_ct", "rows"): (1, 0), ("task_space_ct", "damping"): 0.05,
+           ("rbf_task_space", "smooth_eps"): 0.05, ("rbf_task_space", "inputs"): "joint",
+           ("rbf_task_space", "rows"): (1, 0), ("rbf_task_space", "damping"): 0.05}
+
+#: Base parameters for fields that the default parameters do not read: the passivity
+#: form's gains (task_space_ct's default form is "paper"), the damping of the nominal
+#: model (rbf_task_space uses none by default), the task rows (swapping them changes
+#: the result only when the two axes' gains differ).
+BASE = {**{("task_space_ct", f): dict(form="passivity", Ks=0.5) for f in ("Lam", "K", "Ks", "smooth_eps")},
+        ("task_space_ct", "rows"): dict(Kp=[30.0, 45.0]), ("rbf_task_space", "rows"): dict(K=[30.0, 45.0]),
+        ("rbf_task_space", "damping"): dict(use_model=True)}
 
 #: Values for Params fields without a default.
 REQUIRED = {("ilc_feedforward", "u"): np.linspace(0.0, 0.02, 10)[:, None, None] * np.ones((1, 1, 6))}
@@ -81,7 +99,23 @@ def _task_ref(puma):
     return TaskReference(fn)
 
 
+def _liu_run(family, params, fast):
+    """planar2_liu: a 3 cm circle in the x-y plane, the two episodes starting off it and moving."""
+    robot = load_zoo("planar2_liu")
+    q0 = np.array([0.3, 1.2])
+    p0 = fkine(robot, q0)[:2, 3]
+    w, r = 2.0, 0.03
+
+    def fn(t):
+        c, s_ = np.cos(w * t)[:, None], np.sin(w * t)[:, None]
+        return (p0 + r * np.hstack([c - 1, s_]), r * w * np.hstack([-s_, c]), r * w * w * np.hstack([-c, -s_]))
+    return simulate(robot, family, params, task_reference(fn), 0.03, q0=np.stack([q0 + 0.05, q0 - 0.03]),
+                    qd0=np.stack([[0.2, -0.1], [-0.15, 0.3]]), fast=fast, log_every=3, log_tool=False)
+
+
 def _run(puma, family, params, fast):
+    if getattr(family, "name", "") in CLOSED_FORM:
+        return _liu_run(family, params, fast)
     task = family.__dict__.get("FUSED_REFERENCE", ("q_d",))[0] == "x_d"
     ref = _task_ref(puma) if task else sine_ref(Q0P, 0.3, W)
     # The joints start moving (qd0 != 0): puma560's Coulomb friction is sign(qd), and
@@ -115,15 +149,17 @@ def test_every_params_field_is_fused_or_the_family_refuses_fast(puma, name):
     for k in FIELDS:
         np.testing.assert_allclose(getattr(fused, k), getattr(ref, k), rtol=0, atol=1e-9)
     for f in dataclasses.fields(base):
+        start = dataclasses.replace(base, **BASE.get((name, f.name), {}))
         value = PERTURB.get((name, f.name), None)
-        value = _perturbed(getattr(base, f.name)) if value is None else value
-        p = dataclasses.replace(base, **{f.name: value})
+        value = _perturbed(getattr(start, f.name)) if value is None else value
+        p = dataclasses.replace(start, **{f.name: value})
+        ref0 = fused if start is base else _run(puma, family, start, True)
         a, b = _run(puma, family, p, True), _run(puma, family, p, False)
         assert a.meta["fast"] and not b.meta["fast"]
         for k in FIELDS:
             np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=0, atol=1e-9,
                                        err_msg=f"{name}.{f.name}: {k}")
-        moved = max(float(np.abs(getattr(a, k) - getattr(fused, k)).max()) for k in ("q", "tau"))
+        moved = max(float(np.abs(getattr(a, k) - getattr(ref0, k)).max()) for k in ("q", "tau"))
         assert moved > 1e-6, f"changing {name}.{f.name} did not change the fused result"
 
 

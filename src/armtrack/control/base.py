@@ -153,7 +153,10 @@ class Controller:
     implementing it in the law makes ``fast="auto"`` fall back to the NumPy
     path (and ``fast=True`` raise) instead of ignoring the field.
     ``FUSED_SOA`` optionally names the struct-of-arrays SIMD kernel that
-    also implements the family (PD and computed torque).
+    also implements the family (PD and computed torque);
+    ``FUSED_CLOSED_FORMS`` the closed-form models the law reads (the
+    task-space families: ``liu2link``); ``fused_error`` the error a law that
+    stops an episode on purpose stands for (a singular Jacobian).
     """
 
     command_type: ClassVar[CommandType] = "torque"

@@ -37,8 +37,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from armtrack._fused import FusedSetup
+from armtrack.control import _task_space_numba
 from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain, register
-from armtrack.control.task_space import (_check_rows, _jt, _mv, reference_task, sgn, task_dynamics,
+from armtrack.control.task_space import (_check_rows, _jt, _mv, check_damping, fused_common, fused_task_rows,
+                                         reference_task, sgn, singularity_error, task_dynamics,
                                          task_kinematics)
 from armtrack.errors import InputError
 from armtrack.robot import dynamics as _D
@@ -175,6 +178,41 @@ class RBFTaskSpace(Controller):
 
     command_type = "torque"
     Params = RBFTaskSpaceParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of RBFTaskSpaceParams
+    #: (the weights and their last derivative are the law's state Z, integrated as ``step`` does),
+    #: on a physical-chain or liu2link model, the singularity error included (fused_error).
+    FUSED_LAW = _task_space_numba.rbf_task_space_law
+    FUSED_FIELDS = frozenset({"Lam", "K", "Ks", "smooth_eps", "gamma_D", "gamma_C", "gamma_G", "centers_pos",
+                              "centers_vel", "width", "inputs", "use_model", "rows", "damping"})
+    FUSED_REFERENCE = ("x_d", "xd_d", "xdd_d")
+    FUSED_CLOSED_FORMS = frozenset({"liu2link"})
+
+    @staticmethod
+    def fused_setup(params: RBFTaskSpaceParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        st = RBFTaskSpace.init(params, robot, B, None, inertials)    # the same checks
+        use = st.use_model.any()
+        if use:
+            check_damping(params.damping)          # as task_dynamics, called only with a model
+        n, H = robot.n, st.cD.shape[0]
+        # ``step`` tests the Jacobian of every episode when any episode uses the model.
+        common = fused_common(robot, st.rows, params.smooth_eps, params.damping, use and params.damping is None)
+        tail = np.concatenate([common, st.cD.reshape(-1), st.cC.reshape(-1), st.width])
+        head = np.stack([st.gD, st.gC, st.gG, st.use_model.astype(float),
+                         np.full(B, 1.0 if params.inputs == "joint" else 0.0), np.full(B, float(H))], axis=1)
+        G = np.concatenate([st.Lam, st.K, st.Ks, head, np.broadcast_to(tail, (B, len(tail)))], axis=1)
+        NW = 2 * n * n * H + n * H                 # weights; then their derivatives, features, flag, q
+        return FusedSetup(G, np.zeros((B, 2 * NW + 2 * H + 1 + n)), use)
+
+    @staticmethod
+    def fused_reference(params: RBFTaskSpaceParams, r: Reference, ts, B: int, n: int) -> np.ndarray:
+        return fused_task_rows(r, _check_rows(params.rows), ts, B)
+
+    @staticmethod
+    def fused_error(params: RBFTaskSpaceParams, robot, Z, b: int, t: float):
+        """The SingularityError of ``step`` when the law stopped episode b on a singular Jacobian."""
+        n = robot.n
+        f = len(Z) - 1 - n
+        return singularity_error(robot, b, Z[f + 1:f + 1 + n]) if Z[f] != 0.0 else None
 
     @staticmethod
     def init(params: RBFTaskSpaceParams, robot, B: int, rng, inertials=None) -> RBFState:

@@ -41,15 +41,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from armtrack._fused import FusedSetup
+from armtrack.control import _task_space_numba
 from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain, register
 from armtrack.errors import InputError, NumericalError, SingularityError
 from armtrack.robot import dynamics as _D
 from armtrack.robot import kinematics as _kin
 
 __all__ = ["TaskSpaceCT", "TaskSpaceCTParams", "TaskSpaceState", "TaskReference", "task_reference",
-           "task_kinematics", "task_dynamics", "reference_task", "sgn", "FORMS"]
+           "task_kinematics", "task_dynamics", "reference_task", "sgn", "singularity_error", "geometry_row",
+           "FORMS", "SING_TOL"]
 
 FORMS = ("paper", "linearizing", "passivity")
+
+#: Smallest singular value of the task Jacobian below which :func:`task_dynamics`
+#: (without damping) raises :class:`~armtrack.errors.SingularityError`.
+SING_TOL = 1e-6
 
 
 # ---------------------------------------------------------------------------
@@ -251,7 +258,14 @@ def _joint_mcg(robot, inertials, q, qd):
             _D.gravity_torque(robot, q, inertials))
 
 
-def task_dynamics(robot, inertials, q, qd, J, Jd, damping=None, sing_tol: float = 1e-6):
+def singularity_error(robot, b: int, q, sing_tol: float = SING_TOL) -> SingularityError:
+    """The error of a singular task Jacobian in episode ``b`` at joint position ``q`` (n,)."""
+    q = np.array(q, dtype=float)
+    return SingularityError(f"task Jacobian of {robot.name} is singular in episode {b} "
+                            f"(sigma_min < {sing_tol:g}) at q = {q}", state=q.copy())
+
+
+def task_dynamics(robot, inertials, q, qd, J, Jd, damping=None, sing_tol: float = SING_TOL):
     """Task-space ``Dx, Cx (B, m, m)`` and ``Gx (B, m)`` (seed 002 eq. 8).
 
     ``Dx = J^-T M J^-1``, ``Cx = J^-T (C - M J^-1 Jdot) J^-1``, ``Gx = J^-T g``
@@ -279,9 +293,7 @@ def task_dynamics(robot, inertials, q, qd, J, Jd, damping=None, sing_tol: float 
         bad = ~(smin >= sing_tol)
         if np.any(bad):
             b = int(np.argmax(bad.reshape(-1)))
-            raise SingularityError(f"task Jacobian of {robot.name} is singular in episode {b} "
-                                   f"(sigma_min < {sing_tol:g}) at q = {np.asarray(q).reshape(-1, n)[b]}",
-                                   state=np.asarray(q).reshape(-1, n)[b].copy())
+            raise singularity_error(robot, b, np.asarray(q).reshape(-1, n)[b], sing_tol)
         if Jinv is None:
             Jinv = np.linalg.inv(J)
     else:
@@ -315,6 +327,73 @@ def _mv(A, v):
 
 def _jt(J, F):
     return np.einsum("...ji,...j->...i", J, F)
+
+
+# ---------------------------------------------------------------------------
+# Fused-loop packing (armtrack._fused), shared with rbf_task_space
+# ---------------------------------------------------------------------------
+def geometry_row(robot) -> np.ndarray:
+    """The geometry entries of the physical-chain packing of
+    :func:`armtrack.robot._dynamics_numba.pack_params` (base, gravity, DH
+    links; inertial entries 0), for the compiled task kinematics: a
+    closed-form model's packed row carries no geometry."""
+    from armtrack.robot._dynamics_numba import _HDR, _STRIDE
+    g = np.zeros(_HDR + _STRIDE * robot.n)
+    g[0:9] = robot.base[:3, :3].reshape(-1)
+    g[9:12] = robot.base[:3, 3]
+    g[12:15] = robot.gravity
+    for i, ln in enumerate(robot.links):
+        o = _HDR + _STRIDE * i
+        g[o:o + 7] = [ln.a, np.cos(ln.alpha), np.sin(ln.alpha), ln.d, ln.theta, ln.offset,
+                      float(ln.is_prismatic)]
+    return g
+
+
+def fused_common(robot, rows, smooth_eps, damping, check: bool) -> np.ndarray:
+    """The common block of the task-space laws' ``G`` (layout in :mod:`armtrack.control._task_space_numba`)."""
+    cf = robot.closed_form
+    if cf is not None and cf.kind != "liu2link":
+        raise InputError(f"the fused task-space laws read the liu2link closed form, not {cf.kind!r}",
+                         path="controller_robot")
+    head = [0.0 if smooth_eps is None else float(smooth_eps), 0.0 if damping is None else float(damping),
+            SING_TOL, 0.0 if cf is None else 1.0, 1.0 if check else 0.0]
+    return np.concatenate([head, np.asarray(rows, float), robot.tool[:3, 3], geometry_row(robot)])
+
+
+def check_damping(damping):
+    """The check ``task_dynamics`` makes of ``damping`` (None, or > 0)."""
+    if damping is not None and not float(damping) > 0:
+        raise InputError(f"expected damping > 0, got {damping}", path="damping")
+
+
+def fused_task_rows(r: Reference, rows, ts, B: int) -> np.ndarray:
+    """Reference rows ``[x_d, xd_d, xdd_d]`` along ``rows`` (ns, B', 3m), as :func:`reference_task` reads them."""
+    (x_d,) = r.require("x_d")
+    rows = list(rows)
+    m, ns = len(rows), len(ts)
+    X = np.asarray(x_d, float)
+    if X.shape[-2:] == (4, 4):
+        pos = X[..., :3, 3][..., rows]
+    elif X.shape[-1] == m:
+        pos = X
+    else:
+        raise InputError(f"expected x_d of shape (B, 4, 4) or (B, {m}), got {X.shape[1:]}", path="reference.x_d")
+
+    def vel(v, name):
+        if v is None:
+            return np.zeros((ns, 1, m))
+        v = np.asarray(v, float)
+        if v.shape[-1] == 6:
+            v = v[..., rows]
+        elif v.shape[-1] != m:
+            raise InputError(f"expected {name} of shape (B, 6) or (B, {m}), got {v.shape[1:]}",
+                             path=f"reference.{name}")
+        return v.reshape(ns, -1, m)
+    parts = [pos.reshape(ns, -1, m), vel(r.xd_d, "xd_d"), vel(r.xdd_d, "xdd_d")]
+    Br = max(p.shape[1] for p in parts)
+    if Br not in (1, B) or any(p.shape[1] not in (1, Br) for p in parts):
+        raise InputError(f"reference has {Br} episodes, the run {B}", path="reference")
+    return np.concatenate([np.broadcast_to(p, (ns, Br, m)) for p in parts], axis=2)
 
 
 # ---------------------------------------------------------------------------
@@ -378,6 +457,30 @@ class TaskSpaceCT(Controller):
 
     command_type = "torque"
     Params = TaskSpaceCTParams
+    #: Compiled step for the fused loop (armtrack._fused); implements all of TaskSpaceCTParams,
+    #: on a physical-chain or liu2link model, the singularity error included (fused_error).
+    FUSED_LAW = _task_space_numba.task_space_ct_law
+    FUSED_FIELDS = frozenset({"Kp", "Kd", "form", "Lam", "K", "Ks", "smooth_eps", "rows", "damping"})
+    FUSED_REFERENCE = ("x_d", "xd_d", "xdd_d")
+    FUSED_CLOSED_FORMS = frozenset({"liu2link"})
+
+    @staticmethod
+    def fused_setup(params: TaskSpaceCTParams, robot, B, q0, qd0, inertials=None) -> FusedSetup:
+        st = TaskSpaceCT.init(params, robot, B, None, inertials)      # the same checks
+        check_damping(params.damping)
+        common = fused_common(robot, st.rows, params.smooth_eps, params.damping, params.damping is None)
+        G = np.concatenate([st.Kp, st.Kd, st.Lam, st.K, st.Ks, np.full((B, 1), float(FORMS.index(params.form))),
+                            np.broadcast_to(common, (B, len(common)))], axis=1)
+        return FusedSetup(G, np.zeros((B, 1 + robot.n)), True)
+
+    @staticmethod
+    def fused_reference(params: TaskSpaceCTParams, r: Reference, ts, B: int, n: int) -> np.ndarray:
+        return fused_task_rows(r, _check_rows(params.rows), ts, B)
+
+    @staticmethod
+    def fused_error(params: TaskSpaceCTParams, robot, Z, b: int, t: float):
+        """The SingularityError of ``step`` when the law stopped episode b on a singular Jacobian."""
+        return singularity_error(robot, b, Z[1:1 + robot.n]) if Z[0] != 0.0 else None
 
     @staticmethod
     def init(params: TaskSpaceCTParams, robot, B: int, rng, inertials=None) -> TaskSpaceState:

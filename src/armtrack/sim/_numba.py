@@ -5,13 +5,18 @@ equal to rounding), step for step in its order: measure (``plant.measured``),
 check divergence, compute the controller's command from the measurement and
 the reference, saturate it (``plant.applied``), evaluate the state
 derivative, log, take one RK4 step with the command held, project.  Used
-only when the configuration has nothing the fused loop lacks (no delays, no disturbances, no estimator, a controller family whose every
-Params field its compiled law implements); see :func:`why_not` /
+only when the configuration has nothing the fused loop lacks (no delays, no
+disturbances but payload steps, no estimator, a controller family whose every
+Params field its compiled law implements and, for a closed-form controller
+model, whose law reads that closed form); see :func:`why_not` /
 :func:`can_use`.
 
-Plants: :class:`~armtrack.sim.plants.RigidBodyPlant` of a physical chain and
-every servo model of :class:`~armtrack.sim.plants.KinematicPlant`, as the
-compiled functions of :mod:`armtrack.sim._plants_numba` (:func:`fused_plant`).
+Plants: :class:`~armtrack.sim.plants.RigidBodyPlant` of a physical chain or
+of the ``liu2link`` closed form, and every servo model of
+:class:`~armtrack.sim.plants.KinematicPlant`, as the compiled functions of
+:mod:`armtrack.sim._plants_numba` (:func:`fused_plant`).  A payload step
+(:class:`~armtrack.sim.disturbances.PayloadStep`) swaps the plant's packed
+rows between two chunks of steps (:func:`run`).
 
 The control law is the family's own: a compiled function declared on the
 family class (``FUSED_LAW``, with ``FUSED_FIELDS``, ``FUSED_REFERENCE`` and
@@ -73,13 +78,12 @@ _FRIC_SIGN = 1          # friction mode of the robot kernels: viscous qd + coulo
 # ---------------------------------------------------------------------------
 # Packing (the robot kernels' flat layout)
 # ---------------------------------------------------------------------------
-def pack_plant(robot, inertials, B: int, path: str = "inertials") -> np.ndarray:
-    """Flat kernel parameters for B episodes.
+def pack_rows(robot, inertials, B: int, path: str = "inertials") -> tuple[int, np.ndarray]:
+    """Flat kernel parameters for B episodes, physical chain or closed form.
 
     Parameters
     ----------
     robot : Robot
-        A physical chain (no closed form).
     inertials : Inertials
         Unbatched, or batched with batch shape ``(1,)`` or ``(B,)`` (one
         parameter set per episode).
@@ -88,6 +92,8 @@ def pack_plant(robot, inertials, B: int, path: str = "inertials") -> np.ndarray:
 
     Returns
     -------
+    kind : int
+        ``_dynamics_numba._KIND_PHYS`` (link inertias) or ``_KIND_LIU``.
     P2 : (Bp, K) float64, C-contiguous
         ``Bp = 1`` (shared) or ``B``; the layout of
         :func:`armtrack.robot._dynamics_numba.pack_params`.
@@ -100,9 +106,22 @@ def pack_plant(robot, inertials, B: int, path: str = "inertials") -> np.ndarray:
     else:
         raise InputError(f"expected inertials unbatched or with batch shape (1,) or ({B},), got {bs}",
                          path=path)
+    return kind, np.ascontiguousarray(P2)
+
+
+def pack_plant(robot, inertials, B: int, path: str = "inertials") -> np.ndarray:
+    """Flat kernel parameters of a physical chain for B episodes (:func:`pack_rows`, link inertias only).
+
+    Returns
+    -------
+    P2 : (Bp, K) float64, C-contiguous
+        ``Bp = 1`` (shared) or ``B``; the layout of
+        :func:`armtrack.robot._dynamics_numba.pack_params`.
+    """
+    kind, P2 = pack_rows(robot, inertials, B, path)
     if kind != _dn._KIND_PHYS:
         raise InputError(f"the fused loop needs a physical chain, {robot.name} is a closed form", path=path)
-    return np.ascontiguousarray(P2)
+    return P2
 
 
 # ---------------------------------------------------------------------------
@@ -322,19 +341,22 @@ def why_not(robot, family, params, plant, integrator, estimator, sched, controll
         return f"integrator {integrator!r} (the fused loop uses 'rk4')"
     if estimator is not None:
         return "an estimator"
-    if sched.active:
-        return "disturbances"
+    if sched.forces or sched.noises:
+        return "force / impulse / torque-noise disturbances (the fused loop takes payload steps only)"
     if energy_bound is not None:
         return "energy_bound"
     if sensor_delay or actuator_delay:
         return "sensor / actuator delay"
     if not hasattr(reference, "sample"):
         return "a reference without sample(ts)"
-    if robot.closed_form is not None:
-        return f"closed-form dynamics ({robot.name})"
+    cf = robot.closed_form
+    if cf is not None and type(plant) is RigidBodyPlant and cf.kind not in _pn.CLOSED_FORM_PLANTS:
+        return f"closed-form dynamics {cf.kind!r} ({robot.name})"
     c_robot = robot if controller_robot is None else controller_robot
-    if c_robot.closed_form is not None:
-        return f"closed-form controller model ({c_robot.name})"
+    ccf = c_robot.closed_form
+    if ccf is not None and ccf.kind not in family.__dict__.get("FUSED_CLOSED_FORMS", ()):
+        return (f"closed-form controller model ({c_robot.name}): the fused law of "
+                f"{_family_label(family)} reads physical chains only (FUSED_CLOSED_FORMS)")
     if c_robot.n != robot.n or not (_links(c_robot) == _links(robot)
                                     and c_robot.convention == robot.convention
                                     and np.array_equal(c_robot.base, robot.base)
@@ -354,7 +376,8 @@ SOA_MIN_B = 16
 
 
 def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, qd_bound, meta,
-        controller_robot=None, controller_inertials=None, layout="auto", kc=1, ks=1, noise=None):
+        controller_robot=None, controller_inertials=None, layout="auto", kc=1, ks=1, noise=None,
+        sched=None):
     """Run the fused loop and return a RunLog (without reference / tool columns).
 
     Parameters
@@ -368,18 +391,32 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
         measurement are held in between, as in the NumPy loop).
     noise : armtrack.sim.simulator.SensorNoise, optional
         Measurement noise, drawn in the same blocks as the NumPy loop.
+    sched : armtrack.sim.disturbances.Schedule, optional
+        Payload steps only (:func:`why_not` refuses the other disturbances):
+        the plant's packed rows are swapped at each payload step, the chunks
+        of steps cut there, so step k integrates with
+        ``sched.inertials_at(k)`` as in the NumPy loop; the log gets
+        ``extra["payload"]`` (T, B) as there.
     layout : {"auto", "episode", "soa"}
         The kernel: "episode" (one episode per thread, scalar code over the
         robot kernels and the family's compiled law), "soa" (episodes
         innermost, SIMD across episodes, see :mod:`armtrack.sim._numba_soa`;
-        families declaring ``FUSED_SOA`` only) or "auto" ("soa" when the
-        family has it and ``B >= SOA_MIN_B``).  Both compute the same thing
-        to rounding.
+        families declaring ``FUSED_SOA`` on physical chains only) or "auto"
+        ("soa" when the family has it and ``B >= SOA_MIN_B``).  Both compute
+        the same thing to rounding.
 
     Returns
     -------
     RunLog
         q, qd, qdd, tau of shape (T, B, n), ``T = N // log_every + 1``.
+
+    Raises
+    ------
+    DivergenceError
+        The earliest step at which an episode's state or derivative became
+        NaN / inf or ``|qd| > qd_bound`` (lowest episode first among equal
+        steps), unless the family's ``fused_error`` names the cause (e.g. a
+        singular task Jacobian, as the NumPy step raises it).
     """
     if layout not in ("auto", "episode", "soa"):
         raise InputError(f"expected layout 'auto', 'episode' or 'soa', got {layout!r}", path="layout")
@@ -398,7 +435,9 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     n = robot.n
     mdh = int(robot.convention == "mdh")
     q0, qd0 = np.asarray(q0, float), np.asarray(qd0, float)
-    funcs, PP, x, U = fused_plant(plant, robot, B, q0, qd0, family.command_type)
+    payloads = [] if sched is None else list(sched.payloads)
+    inr0 = sched.inertials_at(0) if payloads else getattr(plant, "inertials", None)
+    funcs, PP, x, U = fused_plant(plant, robot, B, q0, qd0, family.command_type, inr0)
     c_robot = robot if controller_robot is None else controller_robot
     setup = family.fused_setup(params, c_robot, B, q0, qd0, controller_inertials)
     if not isinstance(setup, _fused.FusedSetup) or setup.G.shape[0] != B or setup.Z.shape[0] != B:
@@ -407,7 +446,11 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     if setup.model:
         # The controller's model: its own inertials (payloads are not told to it).
         c_in = inertials_of(c_robot) if controller_inertials is None else controller_inertials
-        PC = pack_plant(c_robot, c_in, B, "controller_inertials")
+        ckind, PC = pack_rows(c_robot, c_in, B, "controller_inertials")
+        if ckind != _dn._KIND_PHYS and c_robot.closed_form.kind not in family.__dict__.get(
+                "FUSED_CLOSED_FORMS", ()):
+            raise InputError(f"the fused law of {_family_label(family)} needs a physical chain as its "
+                             f"model, {c_robot.name} is a closed form", path="controller_robot")
     else:
         PC = np.zeros((1, 1))                   # never read by a law without a model
     T = N // log_every + 1
@@ -418,19 +461,22 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     custom_ref = family.__dict__.get("fused_reference")
     tl = plant.tlim if getattr(plant, "saturate", False) else np.full(n, np.inf)
     use_soa = (use_soa and plant.command_type == "torque" and np.ndim(tl) <= 1 and kc == ks == 1
-               and noise is None)
+               and noise is None and robot.closed_form is None and c_robot.closed_form is None)
     if use_soa:
         from armtrack.sim import _numba_soa
-        PR = pack_plant(robot, plant.inertials, B, "plant.inertials")
-        geo7, base, grav, pin = _numba_soa.from_packed(PR, n)
-        cin = pin if not setup.model else _numba_soa.from_packed(PC, n)[3]
-        share = all(np.array_equal(a, b) for a, b in zip(pin, cin))
+        cin = None if not setup.model else _numba_soa.from_packed(PC, n)[3]
         Kp, Kd = as_gain(params.Kp, B, n, "Kp"), as_gain(params.Kd, B, n, "Kd")
         tlim = np.ascontiguousarray(np.broadcast_to(tl, (n,)), float)
         if soa == "computed_torque":
             ctype, cfric = _CT, bool(params.friction_comp)
         else:
             ctype, cfric = (_PD_G if params.gravity_comp else _PD), False
+
+        def soa_plant(inr):
+            geo7, base, grav, pin = _numba_soa.from_packed(pack_plant(robot, inr, B, "plant.inertials"), n)
+            c = pin if cin is None else cin
+            return geo7, base, grav, pin, c, all(np.array_equal(a, b) for a, b in zip(pin, c))
+        soa_args = soa_plant(inr0)
     else:
         chunk = _entry(_chunk, _CHUNK_SIG)
         funcs = tuple(_pointer(f, sg, "a fused plant function") for f, sg in zip(funcs, _pn.SIGS))
@@ -438,15 +484,27 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
         Cc = np.ascontiguousarray(np.concatenate([U, np.zeros((B, 3 * n))], axis=1))
         zeros_nz = np.zeros((1, 1, 2 * n))
     CH = 512
-    for k0 in range(0, N + 1, CH):
-        ns = min(CH, N + 1 - k0)
+    # Chunks of at most CH steps, cut at the payload steps (the plant rows change there).
+    cuts = sorted(set(range(0, N + 1, CH)) | {k for k, _ in payloads if 0 < k <= N} | {N + 1})
+    inr = inr0
+    for k0, k1 in zip(cuts[:-1], cuts[1:]):
+        ns = k1 - k0
+        if payloads:
+            now = sched.inertials_at(k0)
+            if now is not inr:
+                inr = now
+                if use_soa:
+                    soa_args = soa_plant(inr)
+                else:
+                    PP = fused_plant(plant, robot, B, q0, qd0, family.command_type, inr)[1]
         ts = (k0 + np.arange(ns)) * dt
         r = sample_reference(reference, ts)
         R = (_reference_rows(r, fields, ns, B, n) if custom_ref is None
              else _check_rows(custom_ref(params, r, ts, B, n), ns, B, family))
         if use_soa:
+            geo7, base, grav, pin, cin_k, share = soa_args
             rq, rqd, rqdd = (np.ascontiguousarray(R[:, :, j * n:(j + 1) * n]) for j in range(3))
-            _numba_soa.run_blocks(k0, ns, N, x, geo7, mdh, base, grav, pin, plant.has_friction, cin,
+            _numba_soa.run_blocks(k0, ns, N, x, geo7, mdh, base, grav, pin, plant.has_friction, cin_k,
                                   share, cfric, ctype, Kp, Kd, tlim, rq, rqd, rqdd, dt, log_every,
                                   qd_bound, Lq, Lqd, Lqdd, Ltau, status)
         else:
@@ -454,23 +512,49 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
             chunk(k0, ns, N, x, mdh, PP, PC, *funcs, law, setup.G, setup.Z, Cc, R, NZ, dt, kc, ks,
                   log_every, qd_bound, Lq, Lqd, Lqdd, Ltau, status, nw)
         if np.any(status >= 0):
-            b = int(np.argmax(status >= 0))
+            # The earliest stop (as the NumPy loop, which stops at the first bad step), lowest episode first.
+            stopped = np.flatnonzero(status >= 0)
+            b = int(stopped[np.argmin(status[stopped] // 2)])
             k, kind = divmod(int(status[b]), 2)
+            hook = family.__dict__.get("fused_error")
+            err = None if hook is None or use_soa else hook(params, c_robot, setup.Z[b], b, k * dt)
+            if err is not None:
+                raise err
             what = f"|qd| exceeded {qd_bound:g}" if kind else "state became NaN/inf"
             state = {"episode": b, "q": x[b, :n].copy()}
             if x.shape[1] == 2 * n:
                 state["qd"] = x[b, n:].copy()
             raise DivergenceError(f"{what} in episode {b}", t=k * dt, state=state)
-    return RunLog(t=np.arange(T) * (log_every * dt), q=Lq, qd=Lqd, qdd=Lqdd, tau=Ltau, meta=meta)
+    extra = {}
+    if payloads:
+        extra["payload"] = _payload_log(payloads, T, B, log_every)
+    return RunLog(t=np.arange(T) * (log_every * dt), q=Lq, qd=Lqd, qdd=Lqdd, tau=Ltau, extra=extra, meta=meta)
 
 
-def fused_plant(plant, robot, B, q0, qd0, command_type):
+def _payload_log(payloads, T, B, log_every) -> np.ndarray:
+    """(T, B) payload mass at the logged steps (``Schedule.payload_mass_at``, vectorised)."""
+    ks = np.arange(T) * log_every
+    out = np.zeros((T, B))
+    for kk, ev in payloads:                     # sorted by step: a later event replaces an earlier one
+        out[ks >= kk] = np.broadcast_to(np.asarray(ev.mass, float), (B,))
+    return out
+
+
+def fused_plant(plant, robot, B, q0, qd0, command_type, inertials=None):
     """The compiled functions, packed rows and initial state of ``plant`` for the fused loop.
+
+    Parameters
+    ----------
+    inertials : Inertials, optional
+        The rigid-body plant's inertials (default ``plant.inertials``; a
+        payload step passes the inertials with the payload).
 
     Returns
     -------
     funcs : tuple of 5 compiled functions
-        ``(rhs, outputs, measured, applied, project)`` of :mod:`armtrack.sim._plants_numba`.
+        ``(rhs, outputs, measured, applied, project)`` of :mod:`armtrack.sim._plants_numba`:
+        ``RIGID`` for a physical chain, the closed form's row of
+        ``CLOSED_FORM_PLANTS`` (``LIU``) for a closed-form robot, ``KINEMATIC``.
     PP : (Bp, K) float64
         Packed rows, ``Bp`` 1 (shared) or B.
     x : (B, m) float64
@@ -485,7 +569,14 @@ def fused_plant(plant, robot, B, q0, qd0, command_type):
     cmd0 = q0.copy() if command_type == "position" else np.zeros((B, n))
     U = np.ascontiguousarray(np.broadcast_to(plant.applied(cmd0), (B, n)), dtype=float)
     if type(plant) is RigidBodyPlant:
-        P = pack_plant(robot, plant.inertials, B, "plant.inertials")
+        kind, P = pack_rows(robot, plant.inertials if inertials is None else inertials, B, "plant.inertials")
+        if kind == _dn._KIND_PHYS:
+            funcs = _pn.RIGID
+        else:
+            funcs = _pn.CLOSED_FORM_PLANTS.get(robot.closed_form.kind)
+            if funcs is None or P.shape[1] != _pn.LIU_ROW:
+                raise InputError(f"the fused loop has no plant for closed form {robot.closed_form.kind!r}",
+                                 path="plant")
         tl = plant.tlim if plant.saturate else np.full(n, np.inf)
         tl = np.broadcast_to(np.asarray(tl, float), (B, n) if np.ndim(tl) > 1 else (n,))
         Bp = max(P.shape[0], tl.shape[0] if tl.ndim > 1 else 1)
@@ -493,7 +584,7 @@ def fused_plant(plant, robot, B, q0, qd0, command_type):
         PP[:, :P.shape[1]] = P
         PP[:, P.shape[1]] = _FRIC_SIGN if plant.has_friction else 0
         PP[:, P.shape[1] + 1:] = tl
-        return _pn.RIGID, np.ascontiguousarray(PP), x, U
+        return funcs, np.ascontiguousarray(PP), x, U
     mode = _pn.KIN_MODES[(plant.command_type, plant.order)]
     cols = [np.broadcast_to(np.asarray(v, float), (B, n)) for v in (plant.T, plant.wn, plant.zeta, plant.vlim)]
     PP = np.concatenate([np.full((B, 1), float(mode))] + cols, axis=1)

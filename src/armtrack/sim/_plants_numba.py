@@ -22,6 +22,12 @@ rigid body
     (:func:`rigid_row_size`).  ``xdot = [qd, M^-1 (u - C qd - g - f)]``; a
     mass matrix that is not positive definite gives NaN (reported as
     divergence).
+closed-form rigid body (``liu2link``)
+    ``[closed-form row (12), friction mode, tlim (2)]``: the same plant with
+    the closed form's M, C, g (scale and payload applied by
+    :func:`~armtrack.robot._dynamics_numba.pack_params`) and its joint
+    friction, integrated by ``_liu_fd`` -- the kernel the NumPy plant calls
+    too (``forward_dynamics`` dispatches closed forms to it).
 kinematic
     ``[mode, T (n), wn (n), zeta (n), vlim (n)]``, mode 0 = position first
     order, 1 = position second order, 2 = velocity order 0, 3 = velocity
@@ -34,10 +40,10 @@ import numba as nb
 import numpy as np
 from numba import types
 
-from armtrack.robot._dynamics_numba import _HDR, _STRIDE, _phys_fd
+from armtrack.robot._dynamics_numba import _HDR, _STRIDE, _liu_fd, _phys_fd
 
-__all__ = ["RHS_SIG", "OUT_SIG", "MEAS_SIG", "APPLY_SIG", "PROJ_SIG", "RIGID", "KINEMATIC",
-           "rigid_row_size", "KIN_MODES"]
+__all__ = ["RHS_SIG", "OUT_SIG", "MEAS_SIG", "APPLY_SIG", "PROJ_SIG", "RIGID", "KINEMATIC", "LIU",
+           "CLOSED_FORM_PLANTS", "rigid_row_size", "LIU_ROW", "KIN_MODES"]
 
 _V = types.float64[::1]
 RHS_SIG = types.void(_V, types.int64, _V, _V, _V, _V)
@@ -54,6 +60,10 @@ KIN_MODES = {("position", 1): 0, ("position", 2): 1, ("velocity", 0): 2, ("veloc
 def rigid_row_size(n: int) -> int:
     """Length of the robot-kernel part of a rigid-body row."""
     return _HDR + _STRIDE * n
+
+
+#: Length of the closed-form part of a ``liu2link`` row (pack_params' closed-form layout).
+LIU_ROW = 12
 
 
 # ---------------------------------------------------------------------------
@@ -104,6 +114,33 @@ def rigid_applied(P, u):
 @nb.njit(cache=True)
 def rigid_project(P, x):
     pass
+
+
+# ---------------------------------------------------------------------------
+# Closed-form rigid body (liu2link)
+# ---------------------------------------------------------------------------
+@nb.njit(cache=True)
+def liu_rhs(P, mdh, x, u, W, xdot):
+    n = u.shape[0]
+    q, qd = x[0:n], x[n:2 * n]
+    acc = xdot[n:2 * n]
+    if not _liu_fd(P, q, qd, u, int(P[LIU_ROW]), 1.0, acc):
+        for i in range(n):
+            acc[i] = np.nan
+    for i in range(n):
+        xdot[i] = qd[i]
+
+
+@nb.njit(cache=True)
+def liu_applied(P, u):
+    n = u.shape[0]
+    o = LIU_ROW + 1
+    for i in range(n):
+        lim = P[o + i]
+        if u[i] > lim:
+            u[i] = lim
+        elif u[i] < -lim:
+            u[i] = -lim
 
 
 # ---------------------------------------------------------------------------
@@ -177,7 +214,11 @@ def kin_project(P, x):
 
 
 RIGID = (rigid_rhs, rigid_outputs, rigid_measured, rigid_applied, rigid_project)
+LIU = (liu_rhs, rigid_outputs, rigid_measured, liu_applied, rigid_project)
 KINEMATIC = (kin_rhs, kin_outputs, kin_measured, kin_applied, kin_project)
+
+#: Rigid-body plants of closed-form robots, by ``robot.closed_form.kind``.
+CLOSED_FORM_PLANTS = {"liu2link": LIU}
 
 
 # The rigid plant calls robot/_dynamics_numba's kernels: recompile when that file changes.

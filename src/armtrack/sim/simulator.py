@@ -211,11 +211,14 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
         Save the log there when (and only when) the run succeeds.
     fast : "auto", True or False
         Use the fused Numba loop when the configuration allows it
-        (rigid-body or kinematic plant, RK4, no delays, disturbances or
-        estimator, and a controller family whose compiled law implements
-        every field of its Params: ``FUSED_LAW`` / ``FUSED_FIELDS``, see
-        :mod:`armtrack._fused`; today every shipped family except the
-        closed-form task-space ones, task_space_ct and rbf_task_space); "auto" uses it
+        (rigid-body plant of a physical chain or of the ``liu2link`` closed
+        form, or kinematic plant; RK4; no delays or estimator; no
+        disturbances other than payload steps; and a controller family
+        whose compiled law implements every field of its Params:
+        ``FUSED_LAW`` / ``FUSED_FIELDS``, see :mod:`armtrack._fused` --
+        every shipped family; a closed-form controller model only for the
+        families that declare it in ``FUSED_CLOSED_FORMS``, the task-space
+        ones task_space_ct and rbf_task_space); "auto" uses it
         when possible (and ``B <= FAST_AUTO_MAX_B`` if that is set); True
         requires it (InputError naming what is missing, e.g. the family and
         its unimplemented Params fields), False forbids it.  Large B runs
@@ -309,7 +312,7 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
     if use_fast:
         log = _numba.run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every,
                          qd_bound, meta, controller_robot=c_robot, controller_inertials=controller_inertials,
-                         kc=kc, ks=ks, noise=noise)
+                         kc=kc, ks=ks, noise=noise, sched=sched)
     else:
         log = _run_numpy(robot, family, params, reference, plant, q0, qd0, B, N, dt, step_fn,
                          kc, ks, ke, estimator, sensor_delay, actuator_delay, sched, c_robot,
