@@ -114,6 +114,7 @@ def parse_tracking(V: Checker, d: dict, robot) -> dict:
            "feedforward": V.choice(E("feedforward"), "estimator.feedforward", ("vel", "acc")),
            "blend": V.boolean(E("blend"), "estimator.blend"),
            "initiation": V.choice(E("initiation"), "estimator.initiation", ("two_point", "single")),
+           "max_coast_s": V.num(E("max_coast_s"), "estimator.max_coast_s", lo=0, lo_open=True),
            "predict": V.boolean(E("predict"), "estimator.predict"),
            "extra_delay_s": V.num(E("extra_delay_s"), "estimator.extra_delay_s", lo=0, hi=10.0),
            "robust": V.choice(E("robust"), "estimator.robust", names("robust"))}
@@ -144,7 +145,8 @@ def tracker_spec(es: EstimatorSpec):
     from armtrack.experiments.schema_checks import thaw
     from armtrack.experiments.tracking_spec import TrackerSpec
     return TrackerSpec(name=es.type, estimator=es.type, motion=es.motion, q=es.q, tau=es.tau,
-                       feedforward=es.feedforward, blend=es.blend, initiation=es.initiation, predict=es.predict,
+                       feedforward=es.feedforward, blend=es.blend, initiation=es.initiation,
+                       max_coast_s=es.max_coast_s, predict=es.predict,
                        extra_delay_s=es.extra_delay_s, robust=es.robust, options=thaw(es.options))
 
 

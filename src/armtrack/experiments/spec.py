@@ -228,6 +228,8 @@ class EstimatorSpec:
     blend: bool = _f(True, type="bool", doc="C2 blend of consecutive frames' predictions (no jumps)")
     initiation: str = _f("two_point", type="string", valid="two_point, single",
                          doc="gated two-point track start, or from the first point")
+    max_coast_s: float = _f(0.5, type="number > 0", unit="s",
+                            doc="no measurement for longer: hold the command, restart the track on reappearance")
     predict: bool = _f(True, type="bool", doc="compensate the latency by prediction")
     extra_delay_s: float = _f(0.0, type="number", unit="s", valid="[0, 10]")
     robust: str = _f("gaussian", type="string", valid="robust", doc="pixel likelihood of the particle filters")

@@ -72,6 +72,10 @@ class TrackerSpec:
         How a filter starts (:func:`~armtrack.experiments.tracking_vision._initiation`):
         from two consecutive points that agree (a gated two-point
         difference) or from the first point.
+    max_coast_s : float
+        Track management: after this long without a measurement the
+        command stops extrapolating (it holds where it was heading), and a
+        reappearing target starts a new track (``inf``: coast for ever).
     blend : bool
         With ``predict``, spread each frame's correction over one frame
         period (a C² reference, :meth:`VisionTrack._hold`) instead of jumping.
@@ -99,6 +103,7 @@ class TrackerSpec:
     feedforward: str = "acc"
     blend: bool = True
     initiation: str = "two_point"
+    max_coast_s: float = 0.5
     predict: bool = True
     extra_delay_s: float = 0.0
     robust: str = "gaussian"
@@ -116,6 +121,8 @@ class TrackerSpec:
             raise InputError("expected q >= 0", path="q")
         if not (np.isfinite(self.tau) and self.tau > 0):
             raise InputError("expected tau > 0 s", path="tau")
+        if not (self.max_coast_s > 0):
+            raise InputError("expected max_coast_s > 0 s (inf: never)", path="max_coast_s")
         if self.initiation not in ("two_point", "single"):
             raise InputError(f"expected initiation 'two_point' or 'single', got {self.initiation!r}",
                              path="initiation")

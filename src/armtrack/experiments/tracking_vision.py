@@ -295,6 +295,7 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
     c_hold = np.zeros((B, 3, 3))
     q_prev = q0.copy()
     pend = {"p": np.full((B, 3), np.nan), "R": np.zeros((B, 3, 3)), "t": np.full(B, np.nan)}
+    last = np.full(B, -np.inf)           # capture time of the last measurement a track used
     acc = spec.feedforward == "acc"
     loglik = np.full((K, B), np.nan)
     prev = None
@@ -305,6 +306,15 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
         tri = np.full((B, 3), np.nan)
         if ok.any():
             tri[ok] = triangulate(rig, zk[ok, :2], zk[ok, 2:], "optimal")
+        tc = meas.t_capture[k]
+        if kind not in _SPECIAL[:2]:
+            # track management: a track that got no measurement for longer than max_coast_s is dropped when
+            # the target reappears, and starts again from two agreeing points (a particle cloud that coasted
+            # would otherwise meet the target far out in its tails)
+            lost = st & ok & (tc - last > spec.max_coast_s)
+            if lost.any():
+                st = st & ~lost
+                pend["t"][lost] = np.nan
         new = ok & ~st
         init = None
         if kind not in ("raw", "oracle") and new.any():
@@ -364,6 +374,7 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
                 P = est.cov[:, :3, :3]
             else:
                 x, P = x_hold, c_hold
+        last[ok & st] = tc
         started[k] = st
         out["z_tri"][k] = tri
         if st.any():
@@ -380,6 +391,15 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
                     pc, vc, ac = predict_pva(motion, x[r], np.full(r.size, tau), spec.tau)
                 if not acc:
                     ac = np.zeros_like(ac)
+                coast = (tc - last[r] > spec.max_coast_s) & (k > 0)
+                if coast.any():
+                    # coasting past the limit: the command stops where the last one was heading, and holds
+                    c, h = r[coast], 1.0 / rig.frame_rate
+                    pp, vp, ap = (np.nan_to_num(out[f][k - 1, c]) for f in ("p_cmd", "v_cmd", "a_cmd"))
+                    fresh = np.isfinite(out["p_cmd"][k - 1, c, 0])
+                    pc[coast] = np.where(fresh[:, None], pp + (vp + 0.5 * ap * h) * h, pc[coast])
+                    vc[coast] = 0.0
+                    ac[coast] = 0.0
             else:
                 pc, vc, ac = x[r, :3], np.zeros((r.size, 3)), np.zeros((r.size, 3))
             out["p_cmd"][k, r], out["v_cmd"][k, r], out["a_cmd"][k, r] = pc, vc, ac

@@ -105,7 +105,7 @@ def _specs(S, chosen=None, target=None):
     sp["raw"] = TrackerSpec("raw triangulation (held)", "raw", predict=False)
     sp["gspf_nopred"] = replace(sp["gspf"], name="GSPF, no prediction (held)", predict=False)
     sp["gspf_s6"] = TrackerSpec("GSPF, session-6 tracker (CV q = 0.02, first-order hold, jumps)", "gspf", q=q,
-                                initiation="single",
+                                initiation="single", max_coast_s=float("inf"),
                                 feedforward="vel", blend=False, options=dict(S["gspf"]))
     sp["oracle"] = TrackerSpec("oracle: true target state at capture", "oracle")
     if target is not None:

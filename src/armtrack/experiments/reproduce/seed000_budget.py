@@ -210,20 +210,21 @@ def report_budget(rep, res, plt):
                       "The parts add up exactly as vectors; their RMSEs add up to at least the closed-loop RMSE "
                       "(they partly cancel: a servo that does not follow a jittery reference removes some of its "
                       "noise).")
-    fig, ax = plt.subplots(figsize=(12, 4.4))
-    x = np.arange(len(keys))
-    bottom = np.zeros(len(keys))
+    fig, ax = plt.subplots(figsize=(11, 0.42 * len(keys) + 1.4))
+    y = np.arange(len(keys))[::-1]
+    left = np.zeros(len(keys))
     for p, lab in BUDGET_PARTS.items():
         v = np.array([bud[k][p]["rmse_m"] * 1e3 for k in keys])
-        ax.bar(x, v, 0.6, bottom=bottom, label=lab)
-        bottom += v
-    ax.plot(x, [bud[k]["total"]["rmse_m"] * 1e3 for k in keys], "k_", ms=22, mew=2.5, label="closed-loop RMSE")
-    ax.set_xticks(x)
-    ax.set_xticklabels([names[k].replace(": ", ":\n").replace(" + ", "\n+ ")[:60] for k in keys], fontsize=6)
-    ax.set_ylabel("RMSE (mm)")
-    ax.set_yscale("symlog", linthresh=1.0)
-    ax.set_title("Error budget per method (stacked part RMSEs; black: the closed-loop RMSE)")
-    ax.legend(fontsize=7)
+        ax.barh(y, v, 0.7, left=left, label=lab)
+        left += v
+    ax.plot([bud[k]["total"]["rmse_m"] * 1e3 for k in keys], y, "k|", ms=16, mew=2.5, label="closed-loop RMSE")
+    ax.set_yticks(y)
+    ax.set_yticklabels([names[k] if len(names[k]) <= 58 else names[k][:56] + "…" for k in keys], fontsize=7)
+    ax.set_xlabel("RMSE (mm), stacked parts")
+    ax.set_xscale("symlog", linthresh=1.0)
+    ax.set_title("Error budget per method (black: the closed-loop RMSE)")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
     rep.figure(fig, "fig_error_budget", "Error budget: estimate at capture, prediction to the tick, IK/reference, "
                "servo. The oracle and true-model KF rows bound what control and estimation can reach.")
 
