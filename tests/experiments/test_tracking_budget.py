@@ -226,3 +226,27 @@ def test_model_choice_follows_the_motion(aubo, rig):
         pc = np.repeat(tg.sample(setup.frame_times).p[:, None], 2, 1)
         best, tab = select_motion(setup, TrackerSpec("u", "ukf"), pc, [11, 12], grid, window_start=0.5)
         assert best.motion == want, tab
+
+
+def test_track_management_holds_then_restarts_after_an_occlusion(aubo, rig):
+    from armtrack.sensing import measure
+    tg = make_target("cosine")
+    imp = Imperfections(sigma_px=0.5, latency_frames=2, occlusion_rate=0.25, occlusion_s=1.0)
+    setup = _setup(aubo, rig, tg, imp, 8.0)
+    pc = tg.sample(setup.frame_times).p[:, None]
+    seed = next(s for s in range(50) if measure(rig, pc, episode_rngs([s])[0], imp).occluded[40:200, 0].any())
+    valid = measure(rig, pc, episode_rngs([seed])[0], imp).valid[:, 0]
+    tr = run_vision(setup, TrackerSpec("u", "ukf", max_coast_s=0.5), pc, *episode_rngs([seed]))
+    gaps = np.flatnonzero(np.diff(np.flatnonzero(valid)) > 16)          # > 0.5 s without a measurement
+    assert gaps.size
+    idx = np.flatnonzero(valid)
+    for g in gaps:
+        k0, k1 = idx[g], idx[g + 1]                                     # last frame before, first after
+        hold = np.arange(k0 + 17, k1)
+        assert np.allclose(tr.p_cmd[hold, 0], tr.p_cmd[hold[0], 0], atol=1e-12)   # the command holds
+        assert np.all(tr.v_cmd[hold, 0] == 0.0)
+        assert not tr.started[k1, 0] and tr.started[k1:k1 + 6, 0].any()      # a new track from two points
+    # with an unlimited coast the track is never dropped
+    tr2 = run_vision(setup, TrackerSpec("u", "ukf", max_coast_s=float("inf")), pc, *episode_rngs([seed]))
+    first = np.flatnonzero(tr2.started[:, 0])[0]
+    assert tr2.started[first:, 0].all()
