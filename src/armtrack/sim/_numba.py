@@ -483,8 +483,11 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
         law = _pointer(law, _fused.LAW_SIG, "FUSED_LAW")
         Cc = np.ascontiguousarray(np.concatenate([U, np.zeros((B, 3 * n))], axis=1))
         zeros_nz = np.zeros((1, 1, 2 * n))
-    CH = 512
-    # Chunks of at most CH steps, cut at the payload steps (the plant rows change there).
+    # Chunks of at most CH steps, cut at the payload steps (the plant rows change there).  Each chunk call
+    # costs ~1 ms of fixed overhead (the six function arguments are converted to pointers by the entry
+    # point), so the chunk is as long as a ~32 MB reference block allows: 512 steps at B = 1,000, 16,384
+    # at B = 1 (the values do not depend on the chunking).
+    CH = 512 * int(np.clip((1 << 22) // (512 * B * 3 * n), 1, 32))
     cuts = sorted(set(range(0, N + 1, CH)) | {k for k, _ in payloads if 0 < k <= N} | {N + 1})
     inr = inr0
     for k0, k1 in zip(cuts[:-1], cuts[1:]):
