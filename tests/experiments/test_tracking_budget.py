@@ -250,3 +250,30 @@ def test_track_management_holds_then_restarts_after_an_occlusion(aubo, rig):
     tr2 = run_vision(setup, TrackerSpec("u", "ukf", max_coast_s=float("inf")), pc, *episode_rngs([seed]))
     first = np.flatnonzero(tr2.started[:, 0])[0]
     assert tr2.started[first:, 0].all()
+
+
+def test_joint_servo_compiled_equals_the_grouped_numpy_servo(aubo, rig):
+    """The trackers' servo in the compiled loop vs the same servo through GroupedController in NumPy."""
+    from armtrack.experiments.tracking import GroupedParams, GroupedController, PositionServoParams
+    from armtrack.experiments.tracking_control import JointServo
+    from armtrack.robot import dynamics as _dyn
+    from armtrack.sim import RigidBodyPlant, simulate
+    tg = make_target("cosine")
+    setup = _setup(aubo, rig, tg, Imperfections(sigma_px=0.5, latency_frames=2), 1.5)
+    pc = np.repeat(tg.sample(setup.frame_times).p[:, None], 3, 1)
+    tr = run_vision(setup, TrackerSpec("u", "ukf", motion="ca", q=0.003), pc, *episode_rngs([0, 1, 2]))
+    plant = RigidBodyPlant(aubo, inertials=_dyn.inertials_of(aubo).with_payload(0.5))
+    servo = PositionServoParams(omega=25.0, i_limit=0.01)
+    kw = dict(q0=tr.q0, B=3, plant=plant, dt=2e-3, log_every=5)
+    fused = simulate(aubo, JointServo, servo, tr.reference(), 1.5, fast=True, **kw)
+    grouped = simulate(aubo, GroupedController, GroupedParams((Group("g", PassThrough, PassThroughParams(),
+                                                                       np.arange(3), servo=servo),)),
+                       tr.reference(), 1.5, fast=False, **kw)
+    # two code paths (compiled scalar loop vs NumPy batch): rounding differences only
+    np.testing.assert_allclose(fused.q, grouped.q, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fused.tau, grouped.tau, rtol=1e-9, atol=1e-6)
+    # and simulate_groups routes PassThrough groups to the compiled servo
+    log, times, ticks = simulate_groups(setup, tr, [Group("g", PassThrough, PassThroughParams(), np.arange(3),
+                                                          servo=servo)], dt=2e-3, log_every=5, plant=plant)
+    np.testing.assert_allclose(log.q, fused.q, rtol=0, atol=1e-12)
+    assert ticks == 751 and times[0] > 0

@@ -20,7 +20,7 @@ from armtrack.errors import InputError
 from armtrack.experiments.tracking_spec import TrackingSetup, VisionTrack, subset_track
 
 __all__ = ["PositionServoParams", "PositionServo", "PassThroughParams", "PassThrough", "Group", "GroupedParams",
-           "GroupedController", "simulate_groups"]
+           "GroupedController", "JointServo", "simulate_groups"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,6 +57,53 @@ class PositionServo:
             v = v + qdd_c
         tau = _dyn.rnea(robot, meas.q, meas.qd, v, inertials=inertials, friction=False)
         return tau, integ
+
+
+class JointServo(Controller):
+    """The robot's joint servo as a controller family: torque for the joint reference (:class:`PositionServo`).
+
+    ``PassThrough`` followed by the servo, as one torque family, so that the
+    trackers' episodes run in the simulator's compiled loop (its law is
+    :func:`armtrack.control._basic_numba.servo_law`).  Model: the
+    controller's inertials (a payload is not told to it).
+    """
+
+    command_type = "torque"
+    Params = PositionServoParams
+    name = "joint_servo"
+    FUSED_LAW = None                                # set below (the compiled law lives in control/)
+    FUSED_FIELDS = frozenset({"omega", "integral", "i_limit", "acc_ff"})
+    FUSED_REFERENCE = ("q_d", "qd_d", "qdd_d")
+
+    @staticmethod
+    def init(params, robot, B, rng, inertials=None):
+        from armtrack.robot import dynamics as _dyn
+        return {"integ": np.zeros((B, robot.n)), "t": None, "robot": robot,
+                "inertials": inertials if inertials is not None else _dyn.inertials_of(robot)}
+
+    @staticmethod
+    def step(params, state, t, meas, ref):
+        dt = 0.0 if state["t"] is None else max(float(t) - float(state["t"]), 0.0)
+        q_d, = ref.require("q_d")
+        qd_d = ref.qd_d if ref.qd_d is not None else np.zeros_like(q_d)
+        tau, integ = PositionServo.torque(params, state["robot"], state["inertials"], meas, q_d, qd_d,
+                                          state["integ"], dt, ref.qdd_d)
+        return tau, {**state, "integ": integ, "t": float(t)}
+
+    @staticmethod
+    def fused_setup(params, robot, B, q0, qd0, inertials=None):
+        from armtrack._fused import FusedSetup
+        G = np.tile([float(params.omega), float(bool(params.integral)), float(params.i_limit),
+                     float(bool(params.acc_ff))], (B, 1))
+        return FusedSetup(G, np.zeros((B, robot.n)), True)
+
+
+def _servo_law():
+    from armtrack.control._basic_numba import servo_law
+    return servo_law
+
+
+JointServo.FUSED_LAW = _servo_law()
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,45 +220,94 @@ class GroupedController(Controller):
 
 def simulate_groups(setup: TrackingSetup, track: VisionTrack, groups, *, dt=2e-3, log_every=5, plant=None,
                     seed=0):
-    """Simulate all episodes of ``track`` with per-group controllers in one batch.
+    """Simulate all episodes of ``track`` with per-group controllers.
+
+    Groups whose family is :class:`PassThrough` are the servo alone: they
+    run as :class:`JointServo` in the simulator's compiled loop, one call per
+    distinct servo setting.  The other groups (baselines whose laws are
+    composed with the servo, learning controllers) run together in one
+    batched NumPy call through :class:`GroupedController`.  The episodes are
+    independent, so the split changes nothing but the speed.
 
     An episode that diverges (:class:`~armtrack.errors.DivergenceError`) is
-    removed and the batch re-run without it; its logged ``q`` and
+    removed and its call re-run without it; its logged ``q`` and
     ``tool_pos`` are NaN and its index is listed in ``log.meta["diverged"]``.
 
     Returns
     -------
-    log : RunLog (all B episodes)
-    ctrl_time_s : (G,) wall time spent in each group's controller
-    ticks : int, controller ticks of the successful run
+    log : RunLog (all B episodes, in the order of ``track``)
+    ctrl_time_s : (G,) wall time of each group's controller (for a compiled
+        group: its share of the compiled call, plant included)
+    ticks : int, controller ticks of a run
     """
-    from armtrack.errors import DivergenceError
     from armtrack.sim import RigidBodyPlant, simulate
     robot = setup.robot
     plant = RigidBodyPlant(robot) if plant is None else plant
-    B = track.B
-    alive = np.arange(B)
+    times = np.zeros(len(groups))
+    buckets, rest = {}, []
+    for i, g in enumerate(groups):
+        fam = get_controller(g.family) if isinstance(g.family, str) else g.family
+        if fam is PassThrough:
+            buckets.setdefault(dataclasses.astuple(g.servo), []).append(i)
+        else:
+            rest.append(i)
+    parts = []                                   # (episode rows of track, log, diverged rows of track)
+    for idx in buckets.values():
+        rows = np.concatenate([np.asarray(groups[i].rows, int) for i in idx])
+        servo = groups[idx[0]].servo
+        t0 = time.perf_counter()
+
+        def call(sub, alive, servo=servo):
+            return simulate(robot, JointServo, servo, sub.reference(), setup.duration, q0=sub.q0, B=sub.B,
+                            plant=plant, dt=dt, log_every=log_every, seed=seed, fast="auto")
+        log, div = _alive_run(subset_track(track, rows), call)
+        wall = time.perf_counter() - t0
+        for i in idx:
+            times[i] = wall * len(groups[i].rows) / rows.size
+        parts.append((rows, log, rows[div]))
+    if rest:
+        rows = np.concatenate([np.asarray(groups[i].rows, int) for i in rest])
+        pos = {int(e): j for j, e in enumerate(rows)}
+        timing = {}
+
+        class _Timed(GroupedController):
+            @staticmethod
+            def step(params, state, t, meas, ref):
+                cmd, st = GroupedController.step(params, state, t, meas, ref)
+                timing["state"] = st
+                return cmd, st
+
+        def call(sub, alive):
+            where = {int(e): j for j, e in enumerate(alive)}
+            gs = []
+            for i in rest:
+                g = groups[i]
+                old = np.array([pos[int(r)] for r in np.asarray(g.rows)], int)
+                keep = np.array([where[int(o)] for o in old if int(o) in where], int)
+                if keep.size:
+                    gs.append(replace(g, rows=keep, params=_take_params(g.params, old, keep, alive)))
+            return simulate(robot, _Timed, GroupedParams(tuple(gs)), sub.reference(), setup.duration, q0=sub.q0,
+                            B=sub.B, plant=plant, dt=dt, log_every=log_every, seed=seed, fast=False)
+        log, div = _alive_run(subset_track(track, rows), call)
+        st = timing.get("state")
+        if st:
+            alive_groups = [i for i in rest if any(int(r) in pos for r in np.asarray(groups[i].rows))]
+            for i, tsec in zip(alive_groups, st["time_s"]):
+                times[i] = tsec
+        parts.append((rows, log, rows[div]))
+    log = _merge_logs(parts, track.B)
+    ticks = int(round(setup.duration / dt)) + 1
+    return log, times, ticks
+
+
+def _alive_run(track, call):
+    """``call(sub_track, alive)`` on the episodes still alive, dropping each that diverges: (log, diverged)."""
+    from armtrack.errors import DivergenceError
+    alive = np.arange(track.B)
     diverged = []
-    timing = {}
-
-    class _Timed(GroupedController):
-        @staticmethod
-        def step(params, state, t, meas, ref):
-            cmd, st = GroupedController.step(params, state, t, meas, ref)
-            timing["state"] = st
-            return cmd, st
-
     while True:
-        pos = {int(e): i for i, e in enumerate(alive)}
-        gs = []
-        for g in groups:
-            rows = np.array([pos[int(r)] for r in np.asarray(g.rows) if int(r) in pos], int)
-            if rows.size:
-                gs.append(replace(g, rows=rows, params=_take_params(g.params, np.asarray(g.rows), rows, alive)))
-        sub = subset_track(track, alive)
         try:
-            log = simulate(robot, _Timed, GroupedParams(tuple(gs)), sub.reference(), setup.duration, q0=sub.q0,
-                           B=sub.B, plant=plant, dt=dt, log_every=log_every, seed=seed, fast=False)
+            log = call(subset_track(track, alive), alive)
             break
         except DivergenceError as e:
             bad = int(e.state["episode"]) if getattr(e, "state", None) else 0
@@ -221,13 +317,33 @@ def simulate_groups(setup: TrackingSetup, track: VisionTrack, groups, *, dt=2e-3
                 raise
     if diverged:
         T = log.T
-        for nm in ("q", "qd", "tool_pos"):
-            full = np.full((T, B) + getattr(log, nm).shape[2:], np.nan)
-            full[:, alive] = getattr(log, nm)
+        for nm in ("q", "qd", "qdd", "tau", "tool_pos", "tool_rpy"):
+            a = getattr(log, nm)
+            if a is None:
+                continue
+            full = np.full((T, track.B) + a.shape[2:], np.nan)
+            full[:, alive] = a
             setattr(log, nm, full)
-    log.meta["diverged"] = sorted(diverged)
-    st = timing.get("state")
-    return log, (st["time_s"] if st else np.zeros(len(groups))), (st["ticks"] if st else 0)
+    return log, np.array(sorted(diverged), int)
+
+
+def _merge_logs(parts, B):
+    """One RunLog of B episodes from parts ``(rows, log, diverged rows)``, episodes back in track order."""
+    from armtrack.sim.runlog import RunLog
+    rows0, log0, _ = parts[0]
+    out = {}
+    for nm in ("q", "qd", "qdd", "tau", "tool_pos", "tool_rpy"):
+        if any(getattr(lg, nm) is None for _, lg, _ in parts):
+            out[nm] = None
+            continue
+        a0 = getattr(log0, nm)
+        full = np.full((log0.T, B) + a0.shape[2:], np.nan)
+        for rows, lg, _ in parts:
+            full[:, rows] = getattr(lg, nm)
+        out[nm] = full
+    meta = dict(log0.meta)
+    meta["diverged"] = sorted(int(r) for _, _, d in parts for r in d)
+    return RunLog(t=log0.t, meta=meta, **out)
 
 
 def _take_params(params, old_rows, new_rows, alive):
