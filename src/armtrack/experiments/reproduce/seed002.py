@@ -37,12 +37,10 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from armtrack.control.base import Controller, Measurement
 from armtrack.control.rbf import RBFTaskSpace, RBFTaskSpaceParams
 from armtrack.control.task_space import TaskSpaceCT, TaskSpaceCTParams, task_kinematics, task_reference
 from armtrack.fileio import atomic_write_text
@@ -50,6 +48,7 @@ from armtrack.robot import dynamics as D
 from armtrack.robot.ik import ik_planar2
 from armtrack.robot.io import get_model
 from armtrack.sim.disturbances import PayloadStep
+from armtrack.sim.runlog import RunLog
 from armtrack.sim.simulator import simulate
 
 __all__ = ["run", "circle", "tracking_metrics", "CASE_NAMES"]
@@ -170,48 +169,6 @@ def _post(log, robot, ref_fns):
             "F": F, "tau": log.tau}
 
 
-@dataclass(frozen=True, eq=False)
-class _StackParams:
-    """Controller families run side by side on disjoint episode sets (one plant batch).
-
-    ``parts``: tuple of (family, params, episode indices, controller inertials).
-    """
-
-    parts: tuple
-
-
-class _Stack(Controller):
-    """Run several controller families in one simulation batch.
-
-    The plant integration and the simulator's per-step overhead dominate the
-    cost and hardly depend on B, so the computed-torque and RBF cases share
-    one batch.  Episode b is controlled by the part whose indices hold b,
-    exactly as if it were simulated alone (tested in tests/experiments).
-    """
-
-    command_type = "torque"
-    Params = _StackParams
-    name = "stack"
-
-    @staticmethod
-    def init(params, robot, B, rng, inertials=None):
-        idx = np.concatenate([np.asarray(p[2]) for p in params.parts])
-        if sorted(idx.tolist()) != list(range(B)):
-            raise ValueError("stack parts must partition the episodes")
-        return tuple(fam.init(p, robot, len(ix), rng, inertials=inr) for fam, p, ix, inr in params.parts)
-
-    @staticmethod
-    def step(params, state, t, meas, ref):
-        tau = np.empty_like(meas.q)
-        new = []
-        for (fam, p, ix, _), st in zip(params.parts, state):
-            ix = np.asarray(ix)
-            u, st = fam.step(p, st, t, Measurement(q=meas.q[ix], qd=meas.qd[ix]), ref.take(ix))
-            tau[ix] = u
-            new.append(st)
-        return tau, tuple(new)
-
-
 def _cases():
     """(name, reference fn, model factor, family, params) per episode group."""
     paper = circle(**PAPER_REF)
@@ -245,12 +202,17 @@ def _simulate(quick: bool, progress):
     rbf_inr = base.scaled(np.repeat(col(2)[:, None], 2, axis=1))
     B = nct + len(rbf)
     payload = np.array([0.0 if c[0].endswith("no_payload") else PAYLOAD for c in ct + rbf])
-    params = _StackParams(parts=((TaskSpaceCT, ct_params, np.arange(nct), ct_inr),
-                                 (RBFTaskSpace, rbf_params, np.arange(nct, B), rbf_inr)))
     refs = [c[1] for c in ct] + [c[1] for c in rbf]
     t0 = time.perf_counter()
-    log = simulate(robot, _Stack, params, task_reference(_stack(refs)), DURATION,
-                   q0=_q0(robot, [START] * B), dt=dt, disturbances=[PayloadStep(T_PAYLOAD, payload)], seed=0)
+    # one call per family (each runs in the simulator's compiled loop; the episodes are independent)
+    logs = []
+    for fam, prm, rows, inr in ((TaskSpaceCT, ct_params, np.arange(nct), ct_inr),
+                                (RBFTaskSpace, rbf_params, np.arange(nct, B), rbf_inr)):
+        logs.append(simulate(robot, fam, prm, task_reference(_stack([refs[i] for i in rows])), DURATION,
+                             q0=_q0(robot, [START] * rows.size), dt=dt, controller_inertials=inr,
+                             disturbances=[PayloadStep(T_PAYLOAD, payload[rows])], seed=0))
+    log = RunLog(t=logs[0].t, **{k: np.concatenate([getattr(lg, k) for lg in logs], axis=1)
+                                 for k in ("q", "qd", "qdd", "tau")}, meta=logs[0].meta)
     seconds = time.perf_counter() - t0
     if progress:
         progress(0.8, 1.0, "simulated")
