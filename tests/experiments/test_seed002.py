@@ -87,7 +87,8 @@ def test_tracking_metrics_on_a_known_signal():
     assert S.tracking_metrics(t, np.full_like(t, 0.02))["convergence_time_s"] is None
 
 
-def test_stacked_batch_equals_separate_runs():
+def test_stacked_references_and_per_episode_models_equal_separate_runs():
+    """Seed 002 runs each family once over its episodes (stacked references, one model per episode)."""
     from armtrack.control.rbf import RBFTaskSpace, RBFTaskSpaceParams
     from armtrack.control.task_space import TaskSpaceCT, TaskSpaceCTParams, task_reference
     from armtrack.robot import dynamics as D
@@ -96,11 +97,11 @@ def test_stacked_batch_equals_separate_runs():
     robot = get_model("planar2_liu")
     fns = [S.circle(**S.PAPER_REF), S.circle(**S.TEXTBOOK_REF)]
     q0 = S._q0(robot, [S.START, S.START])
-    inr = D.inertials_of(robot).scaled(0.8)
-    ctp, rbp = TaskSpaceCTParams(), RBFTaskSpaceParams(Lam=1.0, use_model=True)
-    stack = S._StackParams(parts=((TaskSpaceCT, ctp, np.array([0]), inr), (RBFTaskSpace, rbp, np.array([1]), inr)))
-    both = simulate(robot, S._Stack, stack, task_reference(S._stack(fns)), 0.3, q0=q0)
-    a = simulate(robot, TaskSpaceCT, ctp, task_reference(fns[0]), 0.3, q0=q0[0], controller_inertials=inr)
-    b = simulate(robot, RBFTaskSpace, rbp, task_reference(fns[1]), 0.3, q0=q0[1], controller_inertials=inr)
-    np.testing.assert_allclose(both.q[:, 0], a.q[:, 0], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(both.q[:, 1], b.q[:, 0], rtol=0, atol=1e-12)
+    base = D.inertials_of(robot)
+    inr2 = base.scaled(np.array([[0.8, 0.8], [1.2, 1.2]]))
+    for fam, prm in ((TaskSpaceCT, TaskSpaceCTParams()), (RBFTaskSpace, RBFTaskSpaceParams(Lam=1.0, use_model=True))):
+        both = simulate(robot, fam, prm, task_reference(S._stack(fns)), 0.3, q0=q0, controller_inertials=inr2)
+        for b, f in enumerate((0.8, 1.2)):
+            one = simulate(robot, fam, prm, task_reference(fns[b]), 0.3, q0=q0[b], controller_inertials=base.scaled(f))
+            # batched vs single episodes may take different code paths: rounding only
+            np.testing.assert_allclose(both.q[:, b], one.q[:, 0], rtol=0, atol=1e-10)
