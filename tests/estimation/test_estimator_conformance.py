@@ -13,6 +13,7 @@ SMALL = {
     "regularized": dict(n_particles=200),
     "auxiliary": dict(n_particles=200),
     "gspf": dict(n_components=3, n_samples=100),
+    "lpf": dict(n_particles=200),
     "kf": {},
     "ekf": {},
     "ukf": {},

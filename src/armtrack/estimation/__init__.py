@@ -5,7 +5,7 @@ files::
 
     >>> from armtrack.estimation import ESTIMATORS
     >>> sorted(ESTIMATORS)
-    ['auxiliary', 'ekf', 'gspf', 'kf', 'regularized', 'sir', 'ukf']
+    ['auxiliary', 'ekf', 'gspf', 'kf', 'lpf', 'regularized', 'sir', 'ukf']
 
 ``get_estimator(name)`` returns the family class (pure ``init`` / ``predict`` /
 ``update`` / ``step`` / ``estimate``), ``make_params(name, motion,
@@ -54,6 +54,7 @@ from .particle import (
     RegularizedPF,
     RegularizedPFParams,
 )
+from .proposal import LinearizedProposalPF, LPFParams
 from .registry import ESTIMATORS, get_estimator, make_params
 from .resampling import RESAMPLERS, effective_sample_size, get_resampler
 from .tracker import Tracker
@@ -88,6 +89,8 @@ __all__ = [
     "RegularizedPF",
     "AuxiliaryPF",
     "GaussianSumPF",
+    "LPFParams",
+    "LinearizedProposalPF",
     "KalmanParams",
     "UKFParams",
     "GaussianState",

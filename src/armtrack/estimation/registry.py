@@ -10,6 +10,7 @@ from __future__ import annotations
 from ..errors import InputError
 from .kalman import ExtendedKalmanFilter, KalmanFilter, UnscentedKalmanFilter
 from .particle import AuxiliaryPF, BootstrapPF, GaussianSumPF, RegularizedPF
+from .proposal import LinearizedProposalPF
 
 __all__ = ["ESTIMATORS", "get_estimator", "make_params"]
 
@@ -18,6 +19,7 @@ ESTIMATORS = {
     "regularized": RegularizedPF,
     "auxiliary": AuxiliaryPF,
     "gspf": GaussianSumPF,
+    "lpf": LinearizedProposalPF,
     "kf": KalmanFilter,
     "ekf": ExtendedKalmanFilter,
     "ukf": UnscentedKalmanFilter,
