@@ -42,14 +42,22 @@ jref = joint_reference(fn=lambda t: (Q0 + 0.1 * np.sin(t[:, None]), 0.1 * np.cos
                                      -0.1 * np.sin(t[:, None]) + 0 * Q0))
 p0 = fkine(puma, Q0)[:3, 3]
 tref = TaskReference(lambda t: (p0 + 0 * t[:, None], 0 * p0 + 0 * t[:, None], 0 * p0 + 0 * t[:, None]))
+liu = load_zoo("planar2_liu")
+QL = np.array([0.3, 1.2])
+pl = fkine(liu, QL)[:3, 3]
+lref = TaskReference(lambda t: (pl + 0 * t[:, None], 0 * pl + 0 * t[:, None], 0 * pl + 0 * t[:, None]))
 for name in registered_controllers():
     fam = get_controller(name)
     if fam.__dict__.get("FUSED_LAW") is None:
         continue
     params = fam.Params() if name != "ilc_feedforward" else fam.Params(u=np.zeros((3, 1, 6)))
-    ref = tref if fam.__dict__["FUSED_REFERENCE"][0] == "x_d" else jref
-    plant = RigidBodyPlant(puma) if fam.command_type == "torque" else KinematicPlant(puma, command=fam.command_type)
-    step(f"fused {name}", lambda: simulate(puma, fam, params, ref, 0.01, q0=Q0, plant=plant, fast=True, log_tool=False))
+    if "liu2link" in fam.__dict__.get("FUSED_CLOSED_FORMS", ()):      # seed 002's task-space families
+        robot, ref, q0 = liu, lref, QL
+    else:
+        robot, ref, q0 = puma, (tref if fam.__dict__["FUSED_REFERENCE"][0] == "x_d" else jref), Q0
+    plant = RigidBodyPlant(robot) if fam.command_type == "torque" else KinematicPlant(robot, command=fam.command_type)
+    step(f"fused {name}", lambda: simulate(robot, fam, params, ref, 0.01, q0=q0, plant=plant, fast=True,
+                                           log_tool=False))
 step("fused SoA n=6 (B=32)", lambda: simulate(puma, "computed_torque", None, jref, 0.01, q0=np.tile(Q0, (32, 1)),
                                                fast=True, log_tool=False))
 step("fused SoA n=3 (B=32)", lambda: simulate(elbow, "computed_torque", None, joint_reference(
