@@ -178,9 +178,10 @@ def test_batched_candidates_equal_one_by_one_on_arm():
         one = ev(kp[i:i + 1], td[i:i + 1])
         assert one["w_max"][0] == pytest.approx(batch["w_max"][i], rel=1e-12, abs=1e-15)
         assert one["mean_abs"][0] == pytest.approx(batch["mean_abs"][i], rel=1e-12, abs=1e-15)
-    # The fused kernel gives the same numbers.
-    from armtrack.sim.fused_clik import clik_kinematic_fused
-    fr = clik_kinematic_fused(arm, TaskReference(helix), KinematicPlant(arm, time_constant=2e-3, vlim=np.full(3, np.inf)), q0, kp[:3, None], td[:3, None], 0.4,
-                              dt=1e-3, control_rate=500, sample_times=np.arange(5) * 0.1)
-    w = np.linalg.norm(helix(fr.t)[0][:, None] - fr.tool_pos, axis=-1)
-    np.testing.assert_allclose(w.max(0), batch["w_max"][:3], rtol=1e-10)
+    # The NumPy loop gives the same numbers (the evaluator runs the fused loop).
+    ev_np = simulate_evaluator(arm, "task_pd_clik", lambda kp, td: TaskPDParams(Kp=kp[:, None], Td=td[:, None],
+                                                                                period=2e-3),
+                               TaskReference(helix), 0.4, q0=q0, sample_times=np.arange(5) * 0.1,
+                               plant=KinematicPlant(arm, time_constant=2e-3, vlim=np.full(3, np.inf)), dt=1e-3,
+                               control_rate=500, fast=False)
+    np.testing.assert_allclose(ev_np(kp[:3], td[:3])["w_max"], batch["w_max"][:3], rtol=1e-10)

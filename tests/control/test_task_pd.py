@@ -8,7 +8,6 @@ from armtrack.errors import InputError
 from armtrack.robot import kinematics as kin
 from armtrack.robot.io import load_zoo
 from armtrack.sim import KinematicPlant, RigidBodyPlant, simulate
-from armtrack.sim.fused_clik import clik_kinematic_fused
 
 
 @pytest.fixture(scope="module")
@@ -81,35 +80,31 @@ def test_fused_equals_simulate_and_batch_equals_single(arm):
     td = np.array([0.0, 1.0, 3.0])
     log = simulate(arm, "task_pd_clik", TaskPDParams(Kp=kp[:, None], Td=td[:, None], period=2e-3), ref, 0.4,
                    q0=np.broadcast_to(q0, (3, 3)), plant=plant, dt=1e-3, control_rate=500, log_every=20)
-    fr = clik_kinematic_fused(arm, ref, plant, q0, kp[:, None], td[:, None], 0.4, dt=1e-3, control_rate=500,
-                              sample_times=log.t)
+    kw = dict(q0=np.broadcast_to(q0, (3, 3)), plant=plant, dt=1e-3, control_rate=500, log_every=20)
+    fr = simulate(arm, "task_pd_clik", TaskPDParams(Kp=kp[:, None], Td=td[:, None], period=2e-3), ref, 0.4,
+                  fast=True, **kw)
     np.testing.assert_allclose(fr.tool_pos, log.tool_pos, atol=1e-12)
     np.testing.assert_allclose(fr.q, log.q, atol=1e-12)
     np.testing.assert_allclose(fr.qd, log.qd, atol=1e-9)
     for b in range(3):
-        one = clik_kinematic_fused(arm, ref, plant, q0, kp[b], td[b], 0.4, dt=1e-3, control_rate=500,
-                                   sample_times=log.t)
-        # Batched vs single episode of the fused kernel: two paths, so to rounding (as the
-        # fused kernel vs simulate above: 1e-12 m on |p| ~ 0.5 m), not bit for bit.
+        one = simulate(arm, "task_pd_clik", TaskPDParams(Kp=kp[b], Td=td[b], period=2e-3), ref, 0.4, q0=q0,
+                       plant=plant, dt=1e-3, control_rate=500, log_every=20, fast=True)
+        # Batched vs single episode of the fused loop: to rounding (1e-12 m on |p| ~ 0.5 m), not bit for bit.
         np.testing.assert_allclose(one.tool_pos[:, 0], fr.tool_pos[:, b], rtol=0, atol=1e-12)
         np.testing.assert_allclose(one.q[:, 0], fr.q[:, b], rtol=0, atol=1e-12)
 
 
-def test_fused_flags_divergence_per_episode(arm):
+def test_fused_loop_names_the_diverging_episode(arm):
+    from armtrack.errors import DivergenceError
     ref = TaskReference(helix)
     plant = KinematicPlant(arm, time_constant=1e-3, vlim=np.full(3, np.inf))
     from armtrack.robot.ik import ik_elbow3
     q0 = ik_elbow3(arm, helix(np.array([0.0]))[0][0]).q[0]
     # Kp h = 5 >> 2: the discrete integrator is unstable.
-    fr = clik_kinematic_fused(arm, ref, plant, q0, np.array([[100.0], [5000.0]]), 0.0, 0.5, dt=1e-3,
-                              qd_bound=1e3)
-    assert fr.diverged.tolist() == [False, True]
-    assert np.all(np.isfinite(fr.tool_pos[:, 0]))
-
-
-def test_fused_rejects_other_plants(arm):
-    with pytest.raises(InputError):
-        clik_kinematic_fused(arm, TaskReference(helix), KinematicPlant(arm, order=2), Q0, 1.0, 0.0, 0.1)
+    with pytest.raises(DivergenceError) as ei:
+        simulate(arm, "task_pd_clik", TaskPDParams(Kp=np.array([[100.0], [5000.0]]), Td=0.0, period=1e-3), ref,
+                 0.5, q0=np.broadcast_to(q0, (2, 3)), plant=plant, dt=1e-3, fast=True)
+    assert ei.value.state["episode"] == 1
 
 
 def test_rac_exact_model_error_dynamics(arm):

@@ -26,9 +26,8 @@ Both act on the *task-space* position error ``e = p_d - p(q)`` and its rate
 Shapes: q, qd, commands (B, n); gains scalar, (3,) or (B, 3) (one value per
 task axis, so one batched run sweeps gains across episodes).
 
-The fused Numba runner of CLIK on a first-order position servo,
-:func:`armtrack.sim.fused_clik.clik_kinematic_fused`, lives in sim/ (it
-integrates a plant; control/ never imports sim/).
+Both laws run in the simulator's compiled loop (their ``FUSED_LAW``s are
+in :mod:`armtrack.control._task_numba`); control/ never imports sim/.
 """
 
 from __future__ import annotations

@@ -46,7 +46,6 @@ from armtrack.fileio import atomic_write_text
 from armtrack.robot import kinematics as kin
 from armtrack.robot.ik import ik_elbow3
 from armtrack.robot.io import load_zoo
-from armtrack.sim.fused_clik import clik_kinematic_fused
 
 __all__ = ["run", "helix", "helix_joint", "PAPER_TABLE2", "joint_limit_report"]
 
@@ -106,24 +105,50 @@ def joint_limit_report(robot, t) -> dict:
 # ---------------------------------------------------------------------------
 # Evaluators (one batched simulation per call)
 # ---------------------------------------------------------------------------
-def _kinematic_evaluator(robot, ref, plant, q0, duration, t_eval, t_plot, threads=1):
-    t_all = np.union1d(t_eval, t_plot)
-    ie, ip = np.searchsorted(t_all, t_eval), np.searchsorted(t_all, t_plot)
+def _evaluate_alive(sim, b, t_eval, t_plot, fields):
+    """Metrics of ``b`` candidates from ``sim(alive) -> RunLog`` (logged every t_plot step), dropping divergers.
+
+    ``simulate`` stops at the first diverging episode; that candidate scores
+    ``w_max = inf`` and the batch is re-run without it.
+    """
+    from armtrack.errors import DivergenceError
+    every = t_plot[1] - t_plot[0]
+    ie = np.round(t_eval / every).astype(int)
     p_d = helix(t_eval)[0][:, None]
+    S = len(t_plot)
+    out = {"w_max": np.full(b, np.inf), "mean_abs": np.full(b, np.nan)}
+    out.update({k: np.full((b, S, 3), np.nan) for k in fields})
+    alive = np.arange(b)
+    while len(alive):
+        try:
+            log = sim(alive)
+        except DivergenceError as e:
+            alive = np.delete(alive, int(e.state["episode"]))
+            continue
+        _, wm, mn = spatial_errors(p_d, log.tool_pos[ie])
+        out["w_max"][alive], out["mean_abs"][alive] = wm, mn
+        for k in fields:
+            out[k][alive] = getattr(log, k).transpose(1, 0, 2)
+        break
+    return out
+
+
+def _kinematic_evaluator(robot, ref, plant, q0, duration, t_eval, t_plot, fast="auto"):
+    """CLIK (task_pd_clik) on the first-order position-servo plant: one batched simulate per call."""
+    from armtrack.sim import simulate
+    every = int(round((t_plot[1] - t_plot[0]) / DT))
 
     def evaluate(kp, td):
-        fr = clik_kinematic_fused(robot, ref, plant, q0, kp[:, None], td[:, None], duration, dt=DT,
-                                  sample_times=t_all, threads=threads)
-        _, wm, mn = spatial_errors(p_d, fr.tool_pos[ie])
-        wm = np.where(fr.diverged, np.inf, wm)
-        return {"w_max": wm, "mean_abs": mn, "tool_pos": fr.tool_pos[ip].transpose(1, 0, 2),
-                "q": fr.q[ip].transpose(1, 0, 2), "qd": fr.qd[ip].transpose(1, 0, 2)}
+        def sim(alive):
+            return simulate(robot, "task_pd_clik", TaskPDParams(Kp=kp[alive, None], Td=td[alive, None], period=DT),
+                            ref, duration, q0=np.broadcast_to(q0, (len(alive), 3)), plant=plant, dt=DT,
+                            log_every=every, seed=0, fast=fast)
+        return _evaluate_alive(sim, len(kp), t_eval, t_plot, ("tool_pos", "q", "qd"))
     return evaluate
 
 
 def _rigid_evaluator(robot, plant, q0, duration, t_eval, t_plot):
     from armtrack.control.basic import ComputedTorqueParams
-    from armtrack.errors import DivergenceError
     from armtrack.sim import joint_reference, simulate
     # The IK'd reference is the same for every candidate: solve it once on the
     # plant grid (the simulator samples at k * DT, the same products as here).
@@ -137,31 +162,16 @@ def _rigid_evaluator(robot, plant, q0, duration, t_eval, t_plot):
         return helix_joint(robot, t)
     jref = joint_reference(fn=ref_fn)
     every = int(round((t_plot[1] - t_plot[0]) / DT))
-    ie = np.round(t_eval / (every * DT)).astype(int)
-    p_d = helix(t_eval)[0][:, None]
-    S = len(t_plot)
 
     def evaluate(kp, td):
-        b = len(kp)
-        out = {"w_max": np.full(b, np.inf), "mean_abs": np.full(b, np.nan), "tool_pos": np.full((b, S, 3), np.nan),
-               "q": np.full((b, S, 3), np.nan), "qd": np.full((b, S, 3), np.nan), "tau": np.full((b, S, 3), np.nan)}
-        alive = np.arange(b)
-        while len(alive):
-            try:
-                g = np.ones(3)
-                log = simulate(robot, "computed_torque",
-                               ComputedTorqueParams(Kp=kp[alive, None] * g, Kd=td[alive, None] * g),
-                               jref, duration, q0=np.broadcast_to(q0, (len(alive), 3)), plant=plant, dt=DT,
-                               log_every=every, seed=0, fast="auto")
-            except DivergenceError as e:
-                alive = np.delete(alive, int(e.state["episode"]))
-                continue
-            _, wm, mn = spatial_errors(p_d, log.tool_pos[ie])
-            out["w_max"][alive], out["mean_abs"][alive] = wm, mn
-            for k, v in (("tool_pos", log.tool_pos), ("q", log.q), ("qd", log.qd), ("tau", log.tau)):
-                out[k][alive] = v.transpose(1, 0, 2)
-            break
-        return out
+        g = np.ones(3)
+
+        def sim(alive):
+            return simulate(robot, "computed_torque", ComputedTorqueParams(Kp=kp[alive, None] * g,
+                                                                           Kd=td[alive, None] * g),
+                            jref, duration, q0=np.broadcast_to(q0, (len(alive), 3)), plant=plant, dt=DT,
+                            log_every=every, seed=0, fast="auto")
+        return _evaluate_alive(sim, len(kp), t_eval, t_plot, ("tool_pos", "q", "qd", "tau"))
     return evaluate
 
 
@@ -298,16 +308,13 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         prm = IterativePDParams(iterations=iterations, space=SPACES["kinematic"], **kw)
         kin_runs[name] = iterative_pd(ev, prm, np.random.default_rng(seed))
     kres = kin_runs["cem"]
-    # Cross-check the fused kernel against the generic simulator on the milestone candidates.
-    from armtrack.sim import simulate
-    sel = sorted({int(kres.best_index[m - 1]) for m in milestones})
-    prog(0.2, 1, "kinematic: cross-check with simulate()")
+    # Cross-check the fused loop against simulate's NumPy loop on the milestone candidates.
+    sel = np.array(sorted({int(kres.best_index[m - 1]) for m in milestones}))
+    prog(0.2, 1, "kinematic: cross-check with the NumPy loop")
     t0 = time.perf_counter()
-    log = simulate(robot, "task_pd_clik", TaskPDParams(Kp=kres.kp[sel, None], Td=kres.td[sel, None], period=DT),
-                   ref, duration, q0=np.broadcast_to(q0, (len(sel), 3)), plant=kplant, dt=DT, log_every=200)
+    wm_np = _kinematic_evaluator(robot, ref, kplant, q0, duration, t_eval, t_plot, fast=False)(
+        kres.kp[sel], kres.td[sel])["w_max"]
     numpy_s = time.perf_counter() - t0
-    ie = np.round(t_eval / 0.2).astype(int)
-    _, wm_np, _ = spatial_errors(helix(t_eval)[0][:, None], log.tool_pos[ie])
     xcheck = float(np.max(np.abs(wm_np - kres.w_max[sel])))
     results["plants"] = {"kinematic": {
         "table2": [_row(kres, m) for m in milestones],
@@ -320,7 +327,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         "w_max_per_iteration": {k: v.w_max.tolist() for k, v in kin_runs.items()},
         "best_w_max_per_iteration": {k: v.best_w_max.tolist() for k, v in kin_runs.items()},
         "kp_per_iteration": kres.kp.tolist(), "td_per_iteration": kres.td.tolist(),
-        "crosscheck_simulate": {"candidates": [c + 1 for c in sel], "max_abs_diff_w_max_m": xcheck,
+        "crosscheck_simulate": {"candidates": [int(c) + 1 for c in sel], "max_abs_diff_w_max_m": xcheck,
                                 "simulate_numpy_time_s": numpy_s}}}
 
     # ---- rigid-body plant ------------------------------------------------
@@ -372,8 +379,8 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         "how it chose its 90 pairs.",
         "Errors are over the 51 samples at 5 Hz; the plants run at 1 kHz. The arm starts at rest at the helix start, "
         "so the 0.5 m/s initial path speed is a transient that dominates w_max.",
-        f"Times: ours are wall-clock seconds for all candidates so far (batched, Numba kernel on the kinematic plant, "
-        f"NumPy simulate on the rigid-body plant); the paper's are MATLAB R2018b on an i7-8750H. "
+        f"Times: ours are wall-clock seconds for all candidates so far (batched, simulate's compiled loop on "
+        f"both plants; the struct-of-arrays kernel on the rigid body); the paper's are MATLAB R2018b on an i7-8750H. "
         f"Kinematic iteration {k90['iteration']}: {k90['time_s']:.3f} s.",
         "The helix is outside Table 3's joint limits on every IK branch (J3 by 28-49 deg on the front branches; see "
         "the report); the simulations, like the paper's, do not enforce position limits.",

@@ -225,7 +225,7 @@ def _report(out_dir, results, kin_runs, rres, milestones, t_plot, t_eval, robot,
     r = results["plants"]["rigid_body"]
     rep.paragraph(f"Rigid-body plant: fraction of samples with a torque at its limit for the final best candidate: "
                   f"{r['torque_saturated_fraction_best']:.3f}. Total search time {r['total_time_s']:.1f} s "
-                  "(generic NumPy simulate(); no fused kernel for this controller yet).")
+                  "(simulate's compiled loop, the struct-of-arrays kernel: 9 sequential batches of 10).")
 
     rep.heading("Joint limits (Table 3) along the helix")
     jl = results["joint_limits"]
