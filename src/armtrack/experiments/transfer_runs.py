@@ -36,7 +36,8 @@ from armtrack.errors import InputError, NumericalError
 
 __all__ = ["TransferConfig", "Arm", "make_arm", "task_path", "joint_path", "table_reference", "run_rows",
            "RowRun", "Record", "identification_samples", "identify_fold", "FoldModel", "model_feedforward",
-           "residual_inputs", "run_ilc", "learning_signal", "episode_seeds", "rmse"]
+           "residual_inputs", "run_ilc", "ilc_converged", "learning_signal", "episode_seeds", "rmse",
+           "MIN_ROWS"]
 
 
 @dataclass(frozen=True)
@@ -66,14 +67,16 @@ class TransferConfig:
     id_min_speed: float = 0.03
     id_rtol: float = 1e-6
     prior_weight: float = 1.0
-    coulomb_eps: float = 0.01
+    id_coulomb_eps: float = 0.01           # rad/s: Coulomb as tanh(qd / eps) in the fit (dithered friction)
+    ff_coulomb_eps: float = 1e-3           # rad/s: ... in the feedforward (only silences joints at rest)
     rbf_centres: int = 200
     rbf_width_factors: tuple = (0.5, 1.0, 2.0)
     rbf_lambdas: tuple = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
     ilc_gamma: float = 0.5
     ilc_q_cutoff_hz: float = 10.0
-    ilc_max_trials: int = 40
-    ilc_min_trials: int = 5
+    ilc_max_trials: int = 50
+    ilc_min_trials: int = 6
+    ilc_window: int = 3
     ilc_tol: float = 0.02
 
     @property
@@ -206,13 +209,14 @@ class RowRun:
 
 def run_rows(arm: Arm, cfg: TransferConfig, ref, u_ff, seeds) -> RowRun:
     """Simulate B episodes of the common feedback law with feedforward tables ``u_ff`` (K, B or 1, n)."""
-    from armtrack.control.feedforward import ComputedTorqueFeedforward, ComputedTorqueFeedforwardParams
+    from armtrack.control.feedforward import (ComputedTorqueFeedforward, ComputedTorqueFeedforwardParams,
+                                              TorqueTable)
     from armtrack.sim import RigidBodyPlant, simulate
     r0 = ref.sample(np.array([0.0]))
     B = len(seeds)
     q0 = np.broadcast_to(r0.q_d[0], (B, arm.true.n))
     qd0 = np.broadcast_to(r0.qd_d[0], (B, arm.true.n))
-    prm = ComputedTorqueFeedforwardParams(u=u_ff, period=cfg.dt, Kp=cfg.kp, Kd=cfg.kd)
+    prm = ComputedTorqueFeedforwardParams(u=TorqueTable(u_ff), period=cfg.dt, Kp=cfg.kp, Kd=cfg.kd)
     log = simulate(arm.true, ComputedTorqueFeedforward, prm, ref, cfg.steps * cfg.dt, q0=q0, qd0=qd0,
                    plant=RigidBodyPlant(arm.true, inertials=arm.true_inertials), controller_robot=arm.nominal,
                    dt=cfg.dt, seed=list(seeds), sensor_noise=(cfg.sigma_q, cfg.sigma_qd), fast="auto")
@@ -242,11 +246,17 @@ class Record:
 
 
 def identification_samples(rec: Record, cfg: TransferConfig):
-    """(q, qd, qdd, tau), each (S, n): zero-phase filtered, derivatives, ends trimmed, decimated.
+    """(q, qd, qdd, tau), each (S, n): filtered, differentiated, ends trimmed, decimated.
 
-    Positions and torques pass the same 4th-order Butterworth at
+    Positions and torques pass the same 4th-order zero-phase Butterworth at
     ``id_cutoff_hz`` (parallel filtering, Gautier 1997) by
-    :func:`armtrack.robot.identification.joint_derivatives`.
+    :func:`armtrack.robot.identification.joint_derivatives`.  The regressor is
+    then evaluated on the filtered motion with a smooth Coulomb term (see
+    :func:`identify_fold`).  Filtering the regressor's columns as well (which
+    makes noise-free open-loop data exact across a friction jump) fitted the
+    closed-loop records worse: training residual 2-3 x larger, because in
+    closed loop the velocity dithers around a reversal and the friction the
+    arm feels is already smooth.
     """
     from armtrack.robot.identification import joint_derivatives
     q, qd, qdd = joint_derivatives(rec.q_meas, cfg.dt, method="butter", cutoff=cfg.id_cutoff_hz)
@@ -270,8 +280,10 @@ class FoldModel:
     provenance : list of (path, seed, episode)
         The records used.
     residual : RBFRidge or None
-    samples : int
+    samples : (n,) int
         Rows of each joint used by the least squares.
+    observed : (n,) bool
+        Joints with at least ``MIN_ROWS`` rows: only their torque was measured.
     """
 
     pi: np.ndarray
@@ -279,8 +291,13 @@ class FoldModel:
     cond: float
     provenance: list
     residual: object = None
-    samples: int = 0
+    samples: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     joint_sigma: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    observed: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+
+
+#: Rows a joint needs in a fold's least squares for its torque to count as measured.
+MIN_ROWS = 50
 
 
 def residual_inputs(q, qd, qdd) -> np.ndarray:
@@ -293,8 +310,9 @@ def identify_fold(records, held_out: str, seed: int, arm: Arm, cfg: TransferConf
     """Identify the arm from the records of seed ``seed`` on every path but ``held_out``.
 
     1. Samples of each record (:func:`identification_samples`, or ``samples``
-       keyed by ``id(record)`` when precomputed); rows of joints slower than
-       ``id_min_speed`` are masked (Coulomb friction reversals).
+       keyed by ``id(record)`` when precomputed); the regressor on them with
+       Coulomb friction as ``tanh(qd / id_coulomb_eps)``; rows of joints slower
+       than ``id_min_speed`` are masked (velocity reversals).
     2. The combinations these data identify: QR with column pivoting of their
        stacked regressor (:func:`~armtrack.robot.identification.base_parameters_from`,
        ``id_rtol``).  Only a numerically zero direction is dropped -- a joint
@@ -307,6 +325,11 @@ def identify_fold(records, held_out: str, seed: int, arm: Arm, cfg: TransferConf
        the data fix what they see, the prior the rest.
     5. Optionally the residual network on ``[q, qd, qdd]`` -> measured torque
        minus the identified model, hyper-parameters by leave-one-training-path-out.
+
+    A joint with fewer than :data:`MIN_ROWS` rows (one that never moved) is
+    reported as not ``observed``: :func:`model_feedforward` keeps the nominal
+    model's torque there, since the fit never saw that joint's torque and
+    predicts it only through parameters the other joints constrain.
     """
     from threadpoolctl import threadpool_limits
     with threadpool_limits(1, user_api="blas"):      # small dense problems: threaded BLAS only slows them
@@ -324,7 +347,7 @@ def _identify_fold(records, held_out, seed, arm, cfg, samples, residual):
     q, qd, qdd, tau = (np.concatenate([p[i] for p in parts]) for i in range(4))
     groups = np.concatenate([np.full(p[0].shape[0], r.path) for p, r in zip(parts, use)])
     robot = arm.nominal
-    W = RG.regressor(robot, q, qd, qdd, friction=True, smooth_eps=cfg.coulomb_eps)      # (S, n, 13 n)
+    W = RG.regressor(robot, q, qd, qdd, friction=True, smooth_eps=cfg.id_coulomb_eps)   # (S, n, 13 n)
     mask = np.abs(qd) >= cfg.id_min_speed
     # The R factor of the stacked (masked) regressor has its column norms and dependencies: the
     # rank analysis on the small square R equals the one on the tall matrix.
@@ -344,25 +367,33 @@ def _identify_fold(records, held_out, seed, arm, cfg, samples, residual):
         res = fit_rbf_ridge(residual_inputs(q, qd, qdd), r, n_centres=cfg.rbf_centres,
                             width_factors=cfg.rbf_width_factors, lambdas=cfg.rbf_lambdas, groups=groups,
                             rng=np.random.default_rng(np.random.SeedSequence([cfg.seed, 11, seed])))
+    rows = mask.sum(axis=0)
     return FoldModel(pi=pi, n_identified=bp.n_base, cond=float(est.cond),
                      provenance=[(r.path, r.seed, r.episode) for r in use], residual=res,
-                     samples=int(mask.sum(axis=0).min()), joint_sigma=est.joint_sigma)
+                     samples=rows, joint_sigma=est.joint_sigma, observed=rows >= MIN_ROWS)
 
 
-def model_feedforward(arm: Arm, cfg: TransferConfig, pi, Q, QD, QDD, residual=None) -> np.ndarray:
+def model_feedforward(arm: Arm, cfg: TransferConfig, pi, Q, QD, QDD, residual=None, observed=None) -> np.ndarray:
     """Feedforward table (K, n) for the common law: ``Y(q_d, qd_d, qdd_d) pi [+ r^] - rnea_nominal(q_d, ...)``.
 
     The law adds its own nominal computed torque, so at zero tracking error
     the arm receives ``Y pi (+ r^)`` evaluated on the reference.  Coulomb
-    friction enters as ``tanh(qd_d / coulomb_eps)``, so a joint whose
-    reference is at rest gets no Coulomb torque.
+    friction enters as ``tanh(qd_d / ff_coulomb_eps)``: the friction model's
+    sign, smoothed only so that a joint whose reference is at rest
+    (``|qd_d| ~ 1e-17``) gets no Coulomb torque; ``ff_coulomb_eps`` must stay
+    well below the reference's joint speeds (0.01 rad/s, the fit's value, cost
+    the slow random-jerk path a factor of 4-6 even with the true model).  Joints not ``observed``
+    ((n,) bool, :class:`FoldModel`) get no correction (zero columns).
     """
     from armtrack.robot import dynamics as D
     from armtrack.robot import regressor as RG
-    tau = RG.regressor(arm.nominal, Q, QD, QDD, friction=True, smooth_eps=cfg.coulomb_eps) @ pi
+    tau = RG.regressor(arm.nominal, Q, QD, QDD, friction=True, smooth_eps=cfg.ff_coulomb_eps) @ pi
     if residual is not None:
         tau = tau + residual.predict(residual_inputs(Q, QD, QDD)).reshape(tau.shape)
-    return tau - D.rnea(arm.nominal, Q, QD, QDD)
+    u = tau - D.rnea(arm.nominal, Q, QD, QDD)
+    if observed is not None:
+        u[..., ~np.asarray(observed, bool)] = 0.0
+    return u
 
 
 # ---------------------------------------------------------------------------
@@ -379,7 +410,25 @@ def learning_signal(M, e, ed, edd, kp: float, kd: float) -> np.ndarray:
     return np.einsum("kbij,kbj->kbi", M, edd + kd * ed + kp * e)
 
 
-def run_ilc(arm: Arm, cfg: TransferConfig, ref, Qd, Pd, trial0: RowRun, seeds_of, meas_rng_of, progress=None):
+def ilc_converged(history, groups, window: int, tol: float) -> bool:
+    """The plateau test: for every group, the mean RMSE of the last ``window`` trials is at least
+    ``1 - tol`` times that of the ``window`` trials before.
+
+    ``history`` is (trials, B) per-episode RMSE, ``groups`` (B,) labels (a
+    group's mean over its episodes averages out trial-to-trial noise).
+    """
+    h = np.asarray(history, float)
+    if h.shape[0] < 2 * window:
+        return False
+    for g in np.unique(groups):
+        m = h[:, np.asarray(groups) == g].mean(axis=1)
+        if m[-window:].mean() < (1.0 - tol) * m[-2 * window:-window].mean():
+            return False
+    return True
+
+
+def run_ilc(arm: Arm, cfg: TransferConfig, ref, Qd, Pd, trial0: RowRun, groups, seeds_of, meas_rng_of,
+            progress=None):
     """ILC on every episode's own path until it converges; returns (u, history, trials, converged).
 
     Trial 0 is ``trial0`` (the feedback-only run).  After trial k the
@@ -388,39 +437,38 @@ def run_ilc(arm: Arm, cfg: TransferConfig, ref, Qd, Pd, trial0: RowRun, seeds_of
     :func:`~armtrack.robot.identification.joint_derivatives`), the learning
     signal :func:`learning_signal` and ``u <- Q[u + gamma L]``
     (:func:`~armtrack.control.learning.ilc_update`, lead 0: the signal is
-    already non-causal).  Converged when every episode's measured joint RMSE
-    changed by less than ``ilc_tol`` (relative) from the previous trial, after
-    at least ``ilc_min_trials`` trials; at most ``ilc_max_trials``.
-    ``Pd`` (K, B, 3) is the tool path (for the history);
-    ``seeds_of(k)`` / ``meas_rng_of(k)`` give trial k's simulator seeds and
-    encoder-noise generator.
+    already non-causal).  Converged (:func:`ilc_converged` on the tool RMSE
+    seen by the encoders, ``FK(q + noise)``, per path ``groups``) after at
+    least ``ilc_min_trials`` trials; at most ``ilc_max_trials``.  The returned ``u`` is the table of
+    the last trial run.  ``Pd`` (K, B, 3) is the tool path (for the
+    history); ``seeds_of(k)`` / ``meas_rng_of(k)`` give trial k's simulator
+    seeds and encoder-noise generator.
     """
     from armtrack.control.learning import ILCParams, ilc_update
     from armtrack.robot import dynamics as D
+    from armtrack.robot import kinematics as kin
     from armtrack.robot.identification import joint_derivatives
     K, B, n = Qd.shape
     M = D.mass_matrix(arm.nominal, Qd)
     prm = ILCParams(gamma_p=cfg.ilc_gamma, dt=cfg.dt, lead=0, q_cutoff=cfg.ilc_q_cutoff_hz)
     u = np.zeros((K, B, n))
-    run, hist, prev = trial0, [], None
+    run, hist, meas = trial0, [], []
     converged = False
-    for k in range(cfg.ilc_max_trials):
+    for k in range(cfg.ilc_max_trials + 1):
         qm = run.q + cfg.sigma_q * meas_rng_of(k).standard_normal(run.q.shape)
         e = Qd - qm
-        r = rmse(e)
-        hist.append({"trial": k, "joint_rmse_measured": r.tolist(), "joint_rmse": rmse(Qd - run.q).tolist(),
-                     "tool_rmse": rmse(Pd - run.tool).tolist()})
-        if prev is not None and k >= cfg.ilc_min_trials and np.all(np.abs(r - prev) <= cfg.ilc_tol * prev):
+        meas.append(rmse(Pd - kin.fkine(arm.nominal, qm)[..., :3, 3]))      # tool error seen by the encoders
+        hist.append({"trial": k, "tool_rmse_measured": meas[-1].tolist(), "joint_rmse_measured": rmse(e).tolist(),
+                     "joint_rmse": rmse(Qd - run.q).tolist(), "tool_rmse": rmse(Pd - run.tool).tolist()})
+        if k >= cfg.ilc_min_trials and ilc_converged(meas, groups, cfg.ilc_window, cfg.ilc_tol):
             converged = True
             break
-        if k == cfg.ilc_max_trials - 1:
+        if k == cfg.ilc_max_trials:
             break
-        prev = r
         ef, ed, edd = joint_derivatives(e.reshape(K, B * n), cfg.dt, method="butter", cutoff=cfg.ilc_q_cutoff_hz)
         L = learning_signal(M, *(x.reshape(K, B, n) for x in (ef, ed, edd)), cfg.kp, cfg.kd)
         u = ilc_update(prm, u, L, k)
         if progress is not None:
             progress(k + 1, cfg.ilc_max_trials)
         run = run_rows(arm, cfg, ref, u, seeds_of(k + 1))
-        hist[-1]["next_u_rms"] = float(np.sqrt(np.mean(u * u)))
     return u, hist, len(hist) - 1, converged

@@ -44,7 +44,7 @@ from armtrack.robot.regressor import N_PER_LINK, parameter_names, regressor
 __all__ = ["BaseParameters", "base_parameters", "base_parameters_from", "PREFERENCE", "base_regressor",
            "fourier_trajectory",
            "ExcitingTrajectory", "exciting_trajectory", "joint_derivatives", "Estimate",
-           "estimate", "identify", "predict_torque"]
+           "estimate", "identify", "predict_torque", "prior_fit"]
 
 
 # ---------------------------------------------------------------------------
@@ -923,6 +923,56 @@ class PhysicalFit:
     message: str
 
 
+def _prior_scale(prior) -> np.ndarray:
+    """Prior standard deviation per parameter at ``prior_weight = 1``: ``|prior|``, floored at 1e-3 of the largest."""
+    return np.maximum(np.abs(prior), 1e-3 * max(float(np.max(np.abs(prior))), 1e-12))
+
+
+def prior_fit(base: BaseParameters, est: Estimate, prior_pi, prior_weight: float = 1.0) -> np.ndarray:
+    """Full parameters from an estimate of (some) base combinations and a Gaussian prior, in closed form.
+
+    The objective of :func:`physical_fit` without its consistency constraint::
+
+        |C^-1 (K pi - pi_hat)|^2 + prior_weight^2 |(pi - pi_prior) / scale|^2
+
+    (``C C^T`` the estimate's covariance, ``scale`` = ``|pi_prior|`` floored at
+    1e-3 of its largest entry), i.e. the posterior mean of ``pi`` under the
+    prior ``N(pi_prior, diag(scale / prior_weight)^2)`` and the estimate as a
+    Gaussian measurement of ``K pi``.  Linear least squares, so it always
+    converges and costs one small QR.  Useful when ``base`` comes from
+    :func:`base_parameters_from` on data that excite only some combinations
+    (the prior then fixes the others) and many fits are needed.
+
+    Parameters
+    ----------
+    base : BaseParameters
+        Its ``K`` maps ``pi`` to the estimated combinations.
+    est : Estimate
+        From :func:`estimate` with that ``base``.
+    prior_pi : (13 n,) array_like
+    prior_weight : float
+        Inverse relative standard deviation of the prior (> 0).
+
+    Returns
+    -------
+    (13 n,) ndarray
+        Standard parameters; not necessarily physically consistent.
+    """
+    p = base.n_params
+    prior = np.asarray(prior_pi, dtype=float)
+    if prior.shape != (p,):
+        raise InputError(f"expected prior_pi of shape ({p},), got {prior.shape}", path="prior_pi")
+    if not (np.isfinite(prior_weight) and prior_weight > 0):
+        raise InputError(f"expected prior_weight > 0, got {prior_weight}", path="prior_weight")
+    if est.pi_base.shape != (base.n_base,):
+        raise InputError(f"the estimate has {est.pi_base.size} parameters, the base {base.n_base}", path="est")
+    Cinv = np.linalg.inv(np.linalg.cholesky(est.cov + 1e-300 * np.eye(base.n_base)))
+    w = prior_weight / _prior_scale(prior)
+    A = np.vstack([Cinv @ base.K, np.diag(w)])
+    y = np.concatenate([Cinv @ est.pi_base, w * prior])
+    return np.linalg.lstsq(A, y, rcond=None)[0]
+
+
 def physical_fit(base: BaseParameters, est: Estimate, prior_pi, prior_weight: float = 1.0,
                  min_pseudo: float = 1e-10, max_nfev: int = 400) -> PhysicalFit:
     """Physically consistent parameters closest to an estimate (log-Cholesky least squares).
@@ -976,7 +1026,7 @@ def physical_fit(base: BaseParameters, est: Estimate, prior_pi, prior_weight: fl
     th0[:, :4] = np.maximum(th0[:, :4], dmin[:, None] + 1e-6)
     x0 = np.concatenate([th0.reshape(-1), np.maximum(P[:, 10:], 0.0).reshape(-1)])
     Cinv = np.linalg.inv(np.linalg.cholesky(est.cov + 1e-300 * np.eye(len(est.pi_base))))
-    scale = np.maximum(np.abs(prior), 1e-3 * max(float(np.max(np.abs(prior))), 1e-12))
+    scale = _prior_scale(prior)
     A = np.vstack([Cinv @ base.K, prior_weight * np.diag(1.0 / scale)])
     iu = np.arange(4)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import html
+
 import numpy as np
 
 from armtrack.report.html import Report
@@ -37,8 +39,9 @@ def _fig_error_time(t, tool_err, paths, S, name):
     for ax in axs:
         ax.set_xlabel("t (s)")
         ax.set_ylabel("|p_d - p| (mm)")
+        ax.set_ylim(bottom=1e-3)
         ax.grid(True, which="both", alpha=0.3)
-    axs[0].legend(fontsize=7)
+    axs[0].legend(fontsize=7, ncol=2)
     return fig
 
 
@@ -59,8 +62,10 @@ def _fig_bars(summ, paths):
         axs[k].set_xticklabels(paths)
         axs[k].set_ylabel(unit)
         axs[k].grid(True, axis="y", which="both", alpha=0.3)
-    axs[0].legend(fontsize=7)
-    axs[0].set_title("each path held out in turn (mean ± std over seeds)")
+    h, lab = axs[0].get_legend_handles_labels()
+    fig.legend(h, lab, loc="lower center", ncol=5, fontsize=8)
+    fig.subplots_adjust(bottom=0.2)
+    fig.suptitle("each path held out in turn (mean ± std over seeds)")
     return fig
 
 
@@ -122,7 +127,7 @@ def write(out_dir, res, t, tool_err, S):
                   "one run of `armtrack reproduce transfer`; nothing was tuned toward the targets.")
     rep.heading("Set-up (identical for every row)")
     f = res["folds"]
-    rep.raw("<ul>" + "".join(f"<li>{x}</li>" for x in [
+    rep.raw("<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in [
         f"Arm: zoo aubo_i5 (URDF inertias) with rotor inertia reflected through the gears added to every joint "
         f"({s['armature']} kg m^2; the URDF has none, and without it the wrist's 2e-4 kg m^2 makes friction "
         "stiff beyond what 1 kHz RK4 integrates) in both the controller's model and the plant.",
@@ -143,30 +148,59 @@ def write(out_dir, res, t, tool_err, S):
         "evaluation runs of all rows share the seed's noise (common random numbers); one batched simulation per "
         f"row covers all {len(paths)} paths x {s['seeds']} seeds.",
         "(a) feedback only: no feedforward.",
-        f"(b) ILC on the evaluated path: u <- Q[u + gamma M_nom(q_d)(e'' + Kd e' + Kp e)], gamma = {s['ilc_gamma']}, "
+        f"(b) ILC on the evaluated path, from trial 0 = the feedback-only run: u <- Q[u + gamma M_nom(q_d)(e'' + "
+        f"Kd e' + Kp e)] (the inverse of the nominal closed loop as learning filter), gamma = {s['ilc_gamma']}, "
         f"zero-phase Butterworth Q-filter and derivative filter at {s['ilc_q_cutoff_hz']:g} Hz, from the measured "
-        f"error; stopped by: {res['ilc']['criterion']}. It ran {res['ilc']['trials']} trials "
-        f"({'converged' if res['ilc']['converged'] else 'NOT converged: hit the trial limit'}); the converged table "
-        "is then replayed once with the common evaluation noise (the reported run).",
+        f"(encoder) error; stopped by: {res['ilc']['criterion']}. It ran {res['ilc']['trials']} trials "
+        f"({'converged' if res['ilc']['converged'] else 'NOT converged by that criterion: it hit the trial limit'}); "
+        "the last table is then replayed once with the common evaluation noise (the reported run).",
         "(c) identified model, learnt on the other paths only: the feedback-only runs of the 4 training paths "
-        f"(same seed), with encoder noise and {s['sigma_tau']:g} N m torque noise, filtered at "
-        f"{s['id_cutoff_hz']:g} Hz (positions and torques alike), {s['id_trim_s']:g} s trimmed, decimated x "
-        f"{s['id_decimate']}, rows of joints slower than {s['id_min_speed']:g} rad/s dropped; the combinations these "
-        f"data identify ({min(x['n_identified'] for x in f)}-{max(x['n_identified'] for x in f)} of 78, QR with "
-        "pivoting: the tool-down wrist joint 5 never moves), two-step weighted least squares, then the full "
-        "parameters as the posterior mean under the nominal (CAD) model as a 100 % prior (identification.prior_fit). "
-        "Feedforward: Y(q_d, qd_d, qdd_d) pi_hat minus the law's own nominal term, Coulomb as "
-        f"tanh(qd_d / {s['coulomb_eps']:g}). No exciting trajectory is used: no data beyond the four paths.",
+        f"(same seed) are the data, with encoder noise and {s['sigma_tau']:g} N m torque noise added. Positions and "
+        f"torques are low-passed alike at {s['id_cutoff_hz']:g} Hz (zero-phase Butterworth; parallel filtering), "
+        "positions differentiated, the regressor evaluated on the filtered motion with Coulomb friction as "
+        f"tanh(qd / {s['id_coulomb_eps']:g} rad/s) (in closed loop the velocity dithers at a reversal, so the "
+        "friction the arm feels is smooth; filtering the regressor's columns too fitted these records 2-3 x worse); "
+        f"{s['id_trim_s']:g} s trimmed at each end, "
+        f"decimated x {s['id_decimate']}, rows of joints slower than {s['id_min_speed']:g} rad/s dropped. The "
+        f"combinations these data identify ({min(x['n_identified'] for x in f)}-{max(x['n_identified'] for x in f)} "
+        "of the 78 standard parameters' columns, QR with pivoting; the tool-down wrist joint 5 never moves), "
+        "two-step weighted least squares (1/sigma_j^2 per joint), then the full parameters as the posterior mean "
+        "under the nominal (CAD) model as a 100 % prior (identification.prior_fit; physical_fit's objective in "
+        "closed form). Feedforward: Y(q_d, qd_d, qdd_d) pi_hat minus the law's own nominal term, Coulomb as "
+        f"tanh(qd_d / {s['ff_coulomb_eps']:g} rad/s): the model's sign, smoothed only so that a joint whose reference "
+        "is at rest gets no Coulomb torque (an earlier version used the fit's 0.01 rad/s here; the oracle row showed "
+        "that this alone cost the slow random-jerk path a factor of about 5, since its joints move at a few "
+        "hundredths of a rad/s; see the path table). A joint the data never saw moving (joint 5: no rows) keeps the "
+        "nominal torque: its torque was never measured. No exciting trajectory is used: no data beyond the four "
+        "paths.",
         f"(d) (c) plus a Gaussian RBF network on standardised (q, qd, qdd) with ridge regression ({s['rbf_centres']} "
-        "k-means centres; the subset-of-regressors GP posterior mean), fitted to the torque the model leaves in "
-        "the same training records; width and ridge chosen by leave-one-training-path-out cross-validation, the "
-        "zero network being a candidate. No constant term, so off the training data it returns to (c).",
+        "k-means centres; the posterior mean of a squared-exponential GP in the subset-of-regressors "
+        "approximation), fitted to the torque the identified model leaves in the same training records; width "
+        f"({s['rbf_width_factors']} x the median centre spacing) and ridge ({s['rbf_lambdas']} per sample) by "
+        "leave-one-training-path-out cross-validation, the zero network kept unless a network beats it by more "
+        "than one standard error (the one-standard-error rule). No constant term: off the training data it "
+        "returns to (c).",
         "Oracle (diagnostic, not a method): the true model's inverse dynamics along the reference. It shows what "
         "any feedforward evaluated on the reference can reach; the gap (c) - oracle is the identification's.",
     ]) + "</ul>")
+    pi_ = res["paths"]
+    rep.table(["path", "max tool speed (m/s)", "median |qd_d| J1-J4, J6 (rad/s)", "max |qd_d| (rad/s)",
+               "random-jerk draws rejected"],
+              [[p, f"{np.mean(pi_[p]['max_speed_m_s']):.3f}",
+                " / ".join(f"{v:.3f}" for v in np.mean(pi_[p]["median_joint_speed_rad_s"], axis=0)[[0, 1, 2, 3, 5]]),
+                f"{np.max(pi_[p]['max_qd_rad_s']):.3f}",
+                "-" if p != "random_jerk" else " ".join(str(x) for x in pi_[p]["rejected_draws"])] for p in paths],
+              caption="The paths as joint references (means over seeds; joint 5 does not move)")
+    mt = res.get("max_torque_over_limit")
+    if mt:
+        worst = max(max(v) for v in mt.values())
+        rep.paragraph(f"Torque limits (133 N m J1-J3, 13.5 N m J4-J6): the largest |tau| / limit over every row, "
+                      f"joint and sample is {worst:.2f}" + (" -- no row saturates." if worst < 1 else
+                                                             " -- SATURATION: the rows are not comparable."))
+    clean = all(x["held_out"] not in [p for p, _, _ in x["provenance"]] for x in f)
     rep.paragraph("Provenance: every fold lists the (path, seed, episode) records it used (results.json, "
                   "folds[].provenance); none is from its held-out path "
-                  f"({'checked: true' if all(x['held_out'] not in [p for p, _, _ in x['provenance']] for x in f) else 'VIOLATED'}).")
+                  f"({'checked: true' if clean else 'VIOLATED'}).")
 
     rep.heading("Results")
     c = res["comparison"]
@@ -199,6 +233,16 @@ def write(out_dir, res, t, tool_err, S):
     rep.figure(_fig_bars(summ, paths), "fig_rmse_bars", "RMSE per held-out path and row (mean ± std over seeds).")
     rep.figure(_fig_ilc(res, paths, S), "fig_ilc_convergence",
                "Row (b): RMSE per ILC trial (true state), mean over seeds, against row (c) on the same path.")
+    lw = res["ilc"].get("last_window_change")
+    if lw:
+        rep.paragraph(f"Where the ILC stopped (trial {res['ilc']['trials']}): change of the mean RMSE over the last "
+                      f"{s['ilc_window']} trials against the {s['ilc_window']} before -- tool "
+                      + ", ".join(f"{p} {v * 100:+.1f} %" for p, v in lw["tool_rmse"].items()) + "; joint "
+                      + ", ".join(f"{p} {v * 100:+.1f} %" for p, v in lw["joint_rmse"].items())
+                      + "." + (" The joint RMSE (dominated by the light wrist joints) converges more slowly than "
+                               "the tool RMSE and was still falling: with more trials its (b) would be lower, so the "
+                               "joint-space ratios to (b) are lower bounds."
+                               if min(lw["joint_rmse"].values()) < -s["ilc_tol"] else ""), cls="note")
 
     rep.heading("Error budget (measured)")
     rep.figure(_fig_budget(res, paths, n), "fig_torque_budget",
@@ -216,17 +260,36 @@ def write(out_dir, res, t, tool_err, S):
                for p in paths for r in "bco"],
               caption="Joint RMSE per joint (mrad) of (b), (c) and the oracle: where the error of each row sits")
     cvz = sum(x["residual_is_zero"] for x in f)
-    rep.paragraph(f"Residual network: cross-validation chose the zero network in {cvz} of {len(f)} folds; "
-                  "the identified model's residual on the training data is "
-                  f"{np.mean([x['residual_sigma_Nm'][:3] for x in f]):.3f} N m (J1-J3, after filtering), close "
-                  "to the filtered measurement noise: the rigid-body model with viscous and Coulomb friction is the "
-                  "plant's own structure, so there is little systematic residual to learn.")
+    rep.paragraph(f"Residual network: cross-validation chose the zero network in {cvz} of {len(f)} folds. The "
+                  "identified model's residual on the training data is "
+                  f"{np.mean([x['residual_sigma_Nm'][:3] for x in f]):.3f} N m (J1-J3, after filtering); the "
+                  f"measurement noise alone, through the same filter, is {res['filtered_torque_noise_Nm']:.3f} N m. "
+                  "The plant is a rigid body with viscous and Coulomb friction, the regressor's own structure, so "
+                  "what remains for a network to learn is small, and what it learns on four paths does not carry "
+                  "to the fifth better than the model alone.")
     _discussion(rep, res, paths)
     tm = res["timing_s"]
     rep.table(["stage", "seconds"], [[k, round(v, 2)] for k, v in tm.items()],
-              caption=f"Wall time (total {res.get('wall_time_s', float('nan')):.1f} s, written to results.json)")
+              caption="Wall time of the stages (results.json: wall_time_s, the whole run with this report)")
     rep.json_block({k: v for k, v in res.items() if k not in ("summary", "folds")})
     rep.write()
+
+
+def _worst_joint(res, p, row):
+    """Where row ``row``'s joint error on path ``p`` exceeds the oracle's most, with its torque error and excitation."""
+    eb = res["error_budget"][p]
+    jr = np.asarray(eb["joint_rmse_per_joint_rad"][row])
+    ref = np.asarray(eb["joint_rmse_per_joint_rad"]["o" if row != "o" else "b"])
+    j = int(np.argmax(jr - ref))
+    txt = (f"the largest excess is J{j + 1}: {jr[j] * 1e3:.2f} mrad against {ref[j] * 1e3:.2f} mrad for "
+           f"{'the oracle' if row != 'o' else 'ILC'}")
+    if row != "o":
+        te = eb["torque_error_on_reference_Nm"]["c"][j]
+        qd = {q: float(np.max(v["max_qd_rad_s"], axis=0)[j]) for q, v in res["paths"].items()}
+        train = max(v for q, v in qd.items() if q != p)
+        txt += (f", from a J{j + 1} torque error of {te:.3f} N m on the reference; this path drives J{j + 1} up to "
+                f"{qd[p]:.2f} rad/s, the training paths up to {train:.2f} rad/s")
+    return txt
 
 
 def _discussion(rep, res, paths):
@@ -241,12 +304,15 @@ def _discussion(rep, res, paths):
             why = []
             if r_b > 2:
                 gap_id = s[p]["c"][key] / s[p]["o"][key]
+                ident = gap_id > s[p]['o'][key] / s[p]['b'][key]
                 why.append(f"({best}) is {r_b:.2f} x ILC: the oracle (exact model on the reference) is "
                            f"{s[p]['o'][key] / s[p]['b'][key]:.2f} x ILC and (c) {gap_id:.2f} x the oracle, so "
-                           + ("most of the gap is the identification's" if gap_id > s[p]['o'][key] / s[p]['b'][key]
-                              else "most of the gap is what no feedforward on the reference can remove (ILC also "
-                                   "corrects the response to the actual, not the desired, motion: friction at "
-                                   "velocity reversals, the error's own dynamics)"))
+                           + ("most of the gap is the identification's" if ident
+                              else "most of the gap is what no feedforward on the reference removes: the exact "
+                                   "model leaves it too, while ILC corrects the response to the actual motion (the "
+                                   "likely cause, not isolated here: Coulomb friction at low joint speeds, where the "
+                                   "loop's velocity noise dithers its sign, and at reversals)"))
+                why.append(_worst_joint(res, p, "c" if ident else "o"))
             if r_a < 3:
                 why.append(f"({best}) improves on feedback {r_a:.1f} x only")
             txt = (f"{metric} RMSE, {p}: best learnt row ({best}) {s[p][best][key] * 1e3:.3f} {unit} = {r_b:.2f} x (b) "

@@ -39,8 +39,8 @@ ROWS = {"a": "feedback only", "b": "ILC on the path (reference)", "c": "identifi
 #: The issue's targets: (c) or (d) <= 2 x (b) and (a) >= 3 x (c) or (d), at iteration 0 on the held-out path.
 TARGETS = {"max_ratio_to_ilc": 2.0, "min_improvement_over_feedback": 3.0}
 SEEDS = 10
-QUICK = {"duration_s": 4.0, "id_trim_s": 0.5, "ilc_max_trials": 6, "ilc_min_trials": 2, "rbf_centres": 60,
-         "seeds": 2}
+QUICK = {"duration_s": 4.0, "id_trim_s": 0.7, "ilc_max_trials": 6, "ilc_min_trials": 2, "ilc_window": 2,
+         "rbf_centres": 60, "seeds": 2}
 
 
 def evaluate_targets(rm: dict) -> dict:
@@ -79,6 +79,7 @@ def _tables(arm, cfg, seeds, prog):
             d["max_speed_m_s"].append(float(np.linalg.norm(pva[1], axis=1).max()))
             d["max_qd_rad_s"].append(np.abs(jq[1]).max(0).tolist())
             d["max_qdd_rad_s2"].append(np.abs(jq[2]).max(0).tolist())
+            d.setdefault("median_joint_speed_rad_s", []).append(np.median(np.abs(jq[1]), axis=0).tolist())
     return t, *(np.stack(x, axis=1) for x in (P, Q, QD, QDD)), info
 
 
@@ -139,19 +140,20 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     u_c, u_d = np.zeros((K, B, n)), np.zeros((K, B, n))
     folds, tau_err = [], {k: np.zeros((B, n)) for k in ("nominal", "c", "d")}
     tau_true = D.rnea(arm.true, Qd, QDd, QDDd, inertials=arm.true_inertials, friction=True,
-                      smooth_eps=cfg.coulomb_eps)
+                      smooth_eps=cfg.ff_coulomb_eps)
     tau_nom = D.rnea(arm.nominal, Qd, QDd, QDDd)
     for b in range(B):
         p, s = divmod(b, S)
         fm = TR.identify_fold(records, paths[p], seeds[s], arm, cfg, samples=samples)
         args = (Qd[:, b], QDd[:, b], QDDd[:, b])
-        u_c[:, b] = TR.model_feedforward(arm, cfg, fm.pi, *args)
-        u_d[:, b] = TR.model_feedforward(arm, cfg, fm.pi, *args, residual=fm.residual)
+        u_c[:, b] = TR.model_feedforward(arm, cfg, fm.pi, *args, observed=fm.observed)
+        u_d[:, b] = TR.model_feedforward(arm, cfg, fm.pi, *args, residual=fm.residual, observed=fm.observed)
         for k, u in (("nominal", 0.0), ("c", u_c[:, b]), ("d", u_d[:, b])):
             tau_err[k][b] = np.sqrt(np.mean((tau_nom[:, b] + u - tau_true[:, b]) ** 2, axis=0))
         cv = fm.residual.cv["chosen"] if fm.residual is not None else None
         folds.append({"held_out": paths[p], "seed": seeds[s], "episode": b, "provenance": fm.provenance,
-                      "n_identified": fm.n_identified, "cond": fm.cond, "rows_per_joint_min": fm.samples,
+                      "n_identified": fm.n_identified, "cond": fm.cond, "rows_per_joint": fm.samples.tolist(),
+                      "observed_joints": fm.observed.tolist(),
                       "residual_cv": cv, "residual_is_zero": bool(fm.residual is None or fm.residual.is_zero),
                       "residual_sigma_Nm": fm.joint_sigma.tolist()})
         prog(0.2 + 0.2 * (b + 1) / B, 1, f"identification: fold {paths[p]}, seed {seeds[s]}")
@@ -165,7 +167,8 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     # ---- (b): ILC on each path itself, then the converged table replayed with the common noise
     t0 = time.perf_counter()
     u_b, hist, trials, converged = TR.run_ilc(
-        arm, cfg, ref, Qd, Pd, runs["a"], seeds_of=lambda k: TR.episode_seeds(cfg, 100 + k, S_idx, seeds),
+        arm, cfg, ref, Qd, Pd, runs["a"], np.repeat(np.arange(P_), S),
+        seeds_of=lambda k: TR.episode_seeds(cfg, 100 + k, S_idx, seeds),
         meas_rng_of=lambda k: np.random.default_rng(np.random.SeedSequence([cfg.seed, 200 + k])),
         progress=lambda k, m: prog(0.5 + 0.4 * k / m, 1, f"(b) ILC trial {k}"))
     runs["b"] = TR.run_rows(arm, cfg, ref, u_b, eval_seeds)
@@ -190,10 +193,25 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     res = {"settings": cfg_d, "rows": ROWS, "targets_definition": TARGETS, "paths": path_info,
            "summary": summ, "targets": targets, "error_budget": budget, "folds": folds,
            "ilc": {"trials": trials, "converged": converged, "history": hist,
-                   "criterion": f"every episode's measured joint RMSE changes by < {cfg.ilc_tol:.0%} between "
-                                f"trials, after >= {cfg.ilc_min_trials} trials (at most {cfg.ilc_max_trials})"},
-           "fused_loop": {k: r.fast for k, r in runs.items()}, "timing_s": timing}
+                   "criterion": f"for every path, the mean over seeds of the tool RMSE seen by the encoders "
+                                f"(forward kinematics of the measured joints) of the last "
+                                f"{cfg.ilc_window} trials is within {cfg.ilc_tol:.0%} of the {cfg.ilc_window} trials "
+                                f"before, after >= {cfg.ilc_min_trials} trials (at most {cfg.ilc_max_trials})"},
+           "fused_loop": {k: r.fast for k, r in runs.items()}, "timing_s": timing,
+           "max_torque_over_limit": {k: (np.abs(r.tau).max(axis=(0, 1)) / arm.true.tlim).tolist()
+                                     for k, r in runs.items()}}
+    w = cfg.ilc_window
+    if len(hist) >= 2 * w:                      # where the ILC stopped: change over the last window, per path
+        res["ilc"]["last_window_change"] = {
+            key: {nm: float(np.mean([h[key][i * S:(i + 1) * S] for h in hist[-w:]])
+                            / np.mean([h[key][i * S:(i + 1) * S] for h in hist[-2 * w:-w]]) - 1.0)
+                  for i, nm in enumerate(paths)} for key in ("tool_rmse", "joint_rmse")}
+    from armtrack.robot.identification import joint_derivatives
+    white = np.random.default_rng(0).standard_normal((K, 1))        # the torque noise through the id. filter
+    res["filtered_torque_noise_Nm"] = float(cfg.sigma_tau * joint_derivatives(
+        white, cfg.dt, method="butter", cutoff=cfg.id_cutoff_hz)[0][K // 10:-K // 10].std())
     res["comparison"] = _comparison(res, paths)
+    timing["compute_s"] = time.perf_counter() - t_start
     prog(0.92, 1, "report")
     from armtrack.experiments.reproduce import _transfer_report
     _transfer_report.write(out_dir, res, t, {k: (Pd - r.tool) for k, r in runs.items()}, S)
