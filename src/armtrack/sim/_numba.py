@@ -371,10 +371,12 @@ def can_use(*args, **kwargs) -> bool:
 
 
 #: Smallest batch for which ``run(layout="auto")`` uses the struct-of-arrays kernel
-#: (:mod:`armtrack.sim._numba_soa`); below it the per-episode loop is as fast.  Measured on the 3-DOF arm of
-#: seed 003 (computed torque, RK4, 10 s at 1 kHz, 2-core AVX2): the per-episode loop takes 0.05 / 0.22 / 0.50 s
-#: for B = 1 / 4 / 10, the SoA kernel 0.19-0.20 s for each (its SIMD lanes are filled up to the vector width).
-SOA_MIN_B = 4
+#: (:mod:`armtrack.sim._numba_soa`).  Measured on the 3-DOF arm of seed 003 (computed torque, RK4, 10 s at
+#: 1 kHz, 2-core AVX2): the per-episode loop takes 0.05 / 0.22 / 0.50 s for B = 1 / 4 / 10, the SoA kernel
+#: 0.19-0.20 s for each, so B = 4 would be the crossover for warm runs.  But the SoA kernel's first compile costs
+#: ~70 s per joint count (against a few seconds for a law), and a threshold of 4 made every small batch of a new
+#: joint count pay it (a 12-run sweep on planar2: 76 s, the CI's test suite several minutes), so it stays at 16.
+SOA_MIN_B = 16
 
 
 def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, qd_bound, meta,
