@@ -143,6 +143,7 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
                "settled < 5 mm within 3 s", "goals"], g_rows,
               caption="The nominal goals (closed / commanded <= 1.3, RMSE <= 2.5 mm, settled within 3 s in >= 95% "
                       "of seeds), per tracker with prediction.")
+    rep.paragraph(_goals_reading(res), cls="note")
     rep.table(["method", "tracking time < 10 mm (s)", "settled < 10 mm"],
               [[m["name"], f"{m['tracking_time_10mm_s']:.2f} ± {m['tracking_time_10mm_s_std']:.2f}",
                 f"{m['settled_fraction_10mm'] * 100:.0f}%"] for m in res["methods"]],
@@ -307,3 +308,29 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
         rep.paragraph(p_)
     rep.json_block({k: v for k, v in res.items() if k not in ("methods",)})
     rep.write()
+
+
+def _goals_reading(res) -> str:
+    """What the budget says about the goals (written from the numbers of this run)."""
+    b = res["budget"]
+
+    def mm(k, p):
+        return b[k][p]["rmse_m"] * 1e3
+
+    pf = [k for k in ("gspf", "sir") if k in b]
+    worst = max(b[k]["control_share"] for k in pf + ["ukf"])
+    est = ", ".join("%s %.2f" % (k.upper(), mm(k, "estimate")) for k in pf + ["ukf"])
+    pred = ", ".join("%s %.2f" % (k.upper(), mm(k, "prediction")) for k in pf + ["ukf"])
+    ik = max(mm(k, "reference") for k in pf)
+    by = {m["key"]: m for m in res["methods"]}
+    ratio = float(np.mean([by[k]["max_error_m"] / by[k]["rmse_m"] for k in pf + ["ukf"] if k in by]))
+    servo = max(mm(k, "servo") for k in pf)
+    return (f"Reading the budget: control adds at most {100 * (worst - 1):.0f}% to the commanded target's error "
+            f"(IK and servo parts up to {ik:.2f} and {servo:.2f} mm for the particle filters). What remains is the "
+            f"commanded target itself: the estimate at capture ({est} mm) and its prediction over the latency "
+            f"({pred} mm). The bound rows show that this is the motion model, not control: with the true state the "
+            f"same pipeline reaches {mm('oracle', 'total'):.2f} mm, and a Kalman filter that knows the target's true "
+            f"motion {mm('true_kf', 'total'):.2f} mm. The particle filters keep a constant-velocity model (see the "
+            "model choice above), which is why their prediction part exceeds the UKF's. Settling below 5 mm within "
+            "3 s needs the maximum error over the rest of the run below 5 mm; the trackers' max / RMSE ratio is "
+            f"{ratio:.1f}, so that needs an RMSE of about {5.0 / ratio:.1f} mm, below every pixel-only tracker here.")
