@@ -105,7 +105,8 @@ class ComputedTorqueFeedforward(Controller):
     @staticmethod
     def fused_setup(params, robot, B, q0, qd0, inertials=None) -> FusedSetup:
         _check(params, B, robot.n)
-        return FusedSetup(gain_rows(params, ("Kp", "Kd"), B, robot.n), np.zeros((B, 0)), True)
+        # the computed-torque law's G layout, friction mode 0 (the model has no friction terms)
+        return FusedSetup(gain_rows(params, ("Kp", "Kd"), B, robot.n, (0.0,)), np.zeros((B, 0)), True)
 
     @staticmethod
     def fused_reference(params, r: Reference, ts, B: int, n: int) -> np.ndarray:
