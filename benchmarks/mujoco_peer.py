@@ -53,7 +53,7 @@ from armtrack.robot import dynamics as dyn
 from armtrack.robot.io import load_zoo
 from armtrack.sim import simulate
 from armtrack.sim.plants import RigidBodyPlant
-from armtrack.sim.reference import constant_reference
+from armtrack.reference import constant_reference
 
 Q0 = np.array([0.0, -1.2, 1.0, -1.0, -1.5, 0.3])   # start of every episode (rad)
 WN = 10.0                                          # closed-loop bandwidth (rad/s), critically damped

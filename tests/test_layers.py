@@ -21,29 +21,30 @@ import armtrack
 SRC = Path(armtrack.__file__).resolve().parent
 
 #: Modules anyone may import; they import only each other (and the package root).
-FOUNDATION = {"armtrack", "errors", "fileio", "_linalg", "_optional", "_numba_cache", "_fused"}
+FOUNDATION = {"armtrack", "errors", "fileio", "_linalg", "_optional", "_numba_cache", "_fused", "streams"}
 
 #: Rank of each top-level layer (subpackage or module) of armtrack.
 RANK = {
     "robot": 1,            # models, kinematics, dynamics (+ their Numba kernels)
     "trajectory": 1,       # references and targets
     "sensing": 1,          # cameras, stereo, likelihoods
-    "control": 2,          # control laws and learning laws (pure; no simulation)
-    "estimation": 2,       # filters (use sensing likelihoods)
-    "sim": 2,              # plants, integrators, the closed loop, RunLog
-    "verify": 3,           # checks of trajectories / run logs
-    "report": 4,           # HTML reports, replays
-    "export": 4,           # robot-language export
-    "experiments": 5,      # scenarios, sweeps, reproductions, learning runners
-    "peers": 5,            # comparisons with peer libraries
-    "cli": 6,
+    "reference": 2,        # the Reference data type, joint / task references, their IK image
+    "control": 3,          # control laws and learning laws (pure; no simulation)
+    "estimation": 3,       # filters (use sensing likelihoods)
+    "sim": 3,              # plants, integrators, the closed loop, RunLog
+    "verify": 4,           # checks of trajectories / run logs
+    "report": 5,           # HTML reports, replays
+    "export": 5,           # robot-language export
+    "experiments": 6,      # scenarios, sweeps, reproductions, learning runners
+    "peers": 6,            # comparisons with peer libraries
+    "cli": 7,
 }
 
 #: (importing layer, imported module) pairs allowed across the rule, each with its reason.
 KNOWN_EXCEPTIONS = {
-    # sim/ uses control/'s interface module only: the data types Reference (another
-    # issue moves it out of control/) and Measurement, the registry lookup
-    # get_controller (simulate accepts a family name) and the gain helper as_gain.
+    # sim/ uses control/'s interface module only: the registry lookup get_controller
+    # (simulate accepts a family name), the gain helper as_gain and the Measurement
+    # the controller protocol takes.  (Reference lives in armtrack.reference.)
     # No other control module may be imported from sim/.
     ("sim", "armtrack.control.base"),
 }

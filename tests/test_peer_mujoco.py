@@ -36,7 +36,7 @@ from armtrack.robot.io import load_zoo
 from armtrack.robot.random_chain import random_robot
 from armtrack.sim import simulate
 from armtrack.sim.plants import RigidBodyPlant
-from armtrack.sim.reference import constant_reference
+from armtrack.reference import constant_reference
 
 # The zoo has no modified-DH robot: the MDH case is a random chain (prismatic joints, base and
 # tool transforms), as in tests/robot/test_dynamics.py.

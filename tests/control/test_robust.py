@@ -11,7 +11,7 @@ from armtrack.robot.io import load_zoo
 from armtrack.sim import simulate
 from armtrack.sim.disturbances import TorqueNoise  # noqa: F401  (import check)
 from armtrack.sim.plants import KinematicPlant, RigidBodyPlant
-from armtrack.sim.reference import constant_reference, joint_reference
+from armtrack.reference import constant_reference, joint_reference
 
 
 class _Unit:

@@ -30,6 +30,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from armtrack.errors import InputError
+from armtrack.reference import Reference  # the data type lives low (armtrack.reference); re-exported here
 
 __all__ = [
     "Reference", "Measurement", "Controller", "ControllerShell", "CommandType",
@@ -37,44 +38,6 @@ __all__ = [
 ]
 
 CommandType = Literal["torque", "position", "velocity"]
-
-
-@dataclass(frozen=True, eq=False)
-class Reference:
-    """Desired motion at one instant for B episodes; every field optional.
-
-    Attributes
-    ----------
-    q_d, qd_d, qdd_d : (B, n) ndarray or None
-        Joint position (rad / m), velocity and acceleration.
-    x_d : (B, 4, 4) ndarray or None
-        Tool pose in world coordinates.
-    xd_d, xdd_d : (B, 6) ndarray or None
-        Tool twist ``[v; omega]`` and its derivative (world axes).
-    """
-
-    q_d: np.ndarray | None = None
-    qd_d: np.ndarray | None = None
-    qdd_d: np.ndarray | None = None
-    x_d: np.ndarray | None = None
-    xd_d: np.ndarray | None = None
-    xdd_d: np.ndarray | None = None
-
-    def require(self, *names: str) -> tuple:
-        """The named fields, raising :class:`InputError` if one is missing."""
-        out = []
-        for nm in names:
-            v = getattr(self, nm)
-            if v is None:
-                raise InputError(f"this controller needs reference field {nm!r}", path=f"reference.{nm}")
-            out.append(v)
-        return tuple(out)
-
-    def take(self, rows) -> "Reference":
-        """The reference restricted to episodes ``rows`` (first axis)."""
-        return Reference(**{f.name: (None if getattr(self, f.name) is None
-                                     else np.asarray(getattr(self, f.name))[rows])
-                            for f in fields(self)})
 
 
 @dataclass(frozen=True, eq=False)

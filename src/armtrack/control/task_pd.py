@@ -39,66 +39,13 @@ import numpy as np
 from armtrack._fused import FusedSetup
 from armtrack.control import _task_numba
 from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain, gain_rows, register
+from armtrack.reference import TaskReference  # noqa: F401 (re-exported)
 from armtrack.errors import InputError
 from armtrack.robot import kinematics as kin
 from armtrack.robot import dynamics as _dyn
 
 __all__ = ["TaskReference", "TaskPD", "TaskPDParams", "TaskPDState", "ResolvedAcceleration",
            "ResolvedAccelerationParams", "dls_solve"]
-
-
-# ---------------------------------------------------------------------------
-# Reference
-# ---------------------------------------------------------------------------
-class TaskReference:
-    """A tool-point reference from a vectorised function of time.
-
-    Parameters
-    ----------
-    fn : callable ts (K,) -> (p, v, a)
-        Position (m), velocity (m/s), acceleration (m/s^2), each (K, 3) or
-        (K, B', 3).
-    q_fn : callable ts (K,) -> (q, qd, qdd), optional
-        A joint reference for the same path (e.g. closed-form IK), each
-        (K, n) or (K, B', n); it fills ``q_d`` etc. so that the run log has
-        joint errors too.  Task-space controllers ignore it.
-
-    ``sample(ts)`` gives a :class:`Reference` with ``x_d`` (K, B', 4, 4)
-    (identity rotation: position-only task), ``xd_d``/``xdd_d`` (K, B', 6)
-    (angular parts zero) and, with ``q_fn``, ``q_d``/``qd_d``/``qdd_d``.
-    """
-
-    def __init__(self, fn, q_fn=None):
-        self.fn, self.q_fn = fn, q_fn
-
-    @staticmethod
-    def _b(a):
-        a = np.asarray(a, float)
-        return a[:, None] if a.ndim == 2 else a
-
-    def sample(self, ts) -> Reference:
-        ts = np.atleast_1d(np.asarray(ts, float))
-        p, v, a = (self._b(x) for x in self.fn(ts))
-        K, Bp = p.shape[:2]
-        X = np.zeros((K, Bp, 4, 4))
-        X[..., :3, :3] = np.eye(3)
-        X[..., :3, 3] = p
-        X[..., 3, 3] = 1.0
-        V = np.zeros((K, Bp, 6))
-        A = np.zeros((K, Bp, 6))
-        V[..., :3], A[..., :3] = v, a
-        kw = {}
-        if self.q_fn is not None:
-            kw = dict(zip(("q_d", "qd_d", "qdd_d"), (self._b(x) for x in self.q_fn(ts))))
-        return Reference(x_d=X, xd_d=V, xdd_d=A, **kw)
-
-    def positions(self, ts):
-        """(p, v, a), each (K, B', 3), at times ``ts`` (K,)."""
-        return tuple(self._b(x) for x in self.fn(np.atleast_1d(np.asarray(ts, float))))
-
-    def __call__(self, t) -> Reference:
-        r = self.sample(np.array([float(t)]))
-        return r.take(0)
 
 
 # ---------------------------------------------------------------------------

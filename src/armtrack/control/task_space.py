@@ -44,6 +44,7 @@ import numpy as np
 from armtrack._fused import FusedSetup
 from armtrack.control import _task_space_numba
 from armtrack.control.base import Controller, Measurement, Reference, as_gain, gain, register
+from armtrack.reference import TaskReference, _check_rows, task_reference  # noqa: F401 (re-exported)
 from armtrack.errors import InputError, NumericalError, SingularityError
 from armtrack.robot import dynamics as _D
 from armtrack.robot import kinematics as _kin
@@ -57,75 +58,6 @@ FORMS = ("paper", "linearizing", "passivity")
 #: Smallest singular value of the task Jacobian below which :func:`task_dynamics`
 #: (without damping) raises :class:`~armtrack.errors.SingularityError`.
 SING_TOL = 1e-6
-
-
-# ---------------------------------------------------------------------------
-# References in task space
-# ---------------------------------------------------------------------------
-class TaskReference:
-    """A task-space position reference, vectorised over time.
-
-    Parameters
-    ----------
-    fn : callable ts (K,) -> (x, xd, xdd)
-        Desired task coordinates, velocities, accelerations, each (K, m) or
-        (K, B', m) with B' = 1 (shared) or B (one per episode).
-    rows : sequence of int
-        World axes (0, 1, 2 = x, y, z) the m coordinates stand for.
-
-    Notes
-    -----
-    ``sample(ts)`` returns a :class:`Reference` with ``x_d`` (K, B', 4, 4)
-    (identity rotation, the desired position in the translation; axes not in
-    ``rows`` are 0) and ``xd_d``, ``xdd_d`` (K, B', 6) (``[v; 0]``).
-    """
-
-    def __init__(self, fn, rows=(0, 1)):
-        self.fn = fn
-        self.rows = _check_rows(rows)
-
-    def task(self, ts):
-        """(x, xd, xdd) each (K, B', m) at times ts (K,)."""
-        ts = np.atleast_1d(np.asarray(ts, float))
-        out = []
-        for a in self.fn(ts):
-            a = np.asarray(a, float)
-            if a.ndim == 2:
-                a = a[:, None]
-            if a.ndim != 3 or a.shape[0] != len(ts) or a.shape[-1] != len(self.rows):
-                raise InputError(f"task reference function must return arrays of shape (K, {len(self.rows)}) "
-                                 f"or (K, B, {len(self.rows)}), got {a.shape}", path="reference")
-            out.append(a)
-        return tuple(out)
-
-    def sample(self, ts) -> Reference:
-        x, xd, xdd = self.task(ts)
-        K, Bp, _ = x.shape
-        T = np.zeros((K, Bp, 4, 4))
-        T[..., 0, 0] = T[..., 1, 1] = T[..., 2, 2] = T[..., 3, 3] = 1.0
-        V = np.zeros((K, Bp, 6))
-        A = np.zeros((K, Bp, 6))
-        for i, r in enumerate(self.rows):
-            T[..., r, 3] = x[..., i]
-            V[..., r] = xd[..., i]
-            A[..., r] = xdd[..., i]
-        return Reference(x_d=T, xd_d=V, xdd_d=A)
-
-    def __call__(self, t) -> Reference:
-        r = self.sample(np.array([float(t)]))
-        return Reference(x_d=r.x_d[0], xd_d=r.xd_d[0], xdd_d=r.xdd_d[0])
-
-
-def task_reference(fn, rows=(0, 1)) -> TaskReference:
-    """Make a :class:`TaskReference` from ``fn(ts) -> (x, xd, xdd)`` ((K, m) or (K, B, m))."""
-    return TaskReference(fn, rows)
-
-
-def _check_rows(rows) -> tuple:
-    rows = tuple(int(r) for r in rows)
-    if not rows or len(set(rows)) != len(rows) or any(r < 0 or r > 2 for r in rows):
-        raise InputError(f"task rows must be distinct position axes in 0..2, got {rows}", path="rows")
-    return rows
 
 
 def reference_task(ref: Reference, rows, B: int):

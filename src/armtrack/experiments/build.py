@@ -19,14 +19,14 @@ import re
 import numpy as np
 
 from armtrack.control.base import get_controller
-from armtrack.errors import InputError
+from armtrack.errors import InputError, UnreachableError
 from armtrack.experiments.params import is_gain, params_kwargs
 from armtrack.experiments.schema import as_spec, resolve_model
 from armtrack.experiments.schema_checks import thaw
 from armtrack.experiments.spec import ScenarioSpec
-from armtrack.experiments.task_reference import Planar3, TaskReference, ik_near
 from armtrack.sim.disturbances import DISTURBANCES, PayloadStep
 from armtrack.sim.plants import PLANTS
+from armtrack.streams import episode_seeds, episode_streams
 
 __all__ = ["Scenario", "build", "simulate_kwargs", "simulate_scenario", "batchable", "episode_overrides"]
 
@@ -60,7 +60,7 @@ def build(spec, B: int | None = None) -> Scenario:
         Episodes (default ``spec.episodes``).
     """
     from armtrack import trajectory as TR
-    from armtrack.sim.reference import JointReference
+    from armtrack.reference import JointReference, ik_path, ik_reference, task_reference_of
 
     spec = as_spec(spec)
     robot = spec.robot_model if spec.robot_model is not None else resolve_model(spec.robot.model, None)
@@ -88,13 +88,19 @@ def build(spec, B: int | None = None) -> Scenario:
         mid = 0.5 * (np.clip(robot.qlim[0], -np.pi, np.pi) + np.clip(robot.qlim[1], -np.pi, np.pi))
         guess = np.asarray(ini.ik_guess if ini.ik_guess is not None else ini.q0 if ini.q0 is not None else mid,
                            float)
-        q_ref0 = ik_near(robot, p0, guess)
-        reference = TaskReference(robot, traj, q_ref0)
+        q_ref0 = ik_path(robot, p0[None], guess)[0]
+        # The IK is solved once, on the simulation's own tick grid: the reference is a pure function
+        # of time, so the one logged after the run is the one the controller saw.
+        grid = np.arange(int(round(spec.duration / spec.dt)) + 1) * spec.dt
+        try:
+            reference = ik_reference(robot, task_reference_of(traj, rows=(0, 1, 2)), grid, q_ref0)
+        except UnreachableError as e:
+            raise InputError(f"{e} (robot {robot.name})", path="reference") from None
         task_ref = traj
     if ini.q0 is not None:
         q0 = np.asarray(ini.q0, float)
     elif ini.x0 is not None:
-        q0 = ik_near(robot, np.asarray(ini.x0, float), q_ref0)
+        q0 = ik_path(robot, np.asarray(ini.x0, float)[None], q_ref0)[0]
     else:
         q0 = q_ref0
     return _finish_build(spec, robot, fam, params, reference, task_ref, q0, qd0, B, None)
@@ -120,6 +126,19 @@ def _finish_build(spec: ScenarioSpec, robot, fam, params, reference, task_ref, q
     return Scenario(spec, robot, fam, params, reference, task_ref, q0, qd0, plant, dists, ci, B, vision)
 
 
+class Planar3:
+    """A 2-D path generator (x, y in the base plane) lifted to 3-D, z = 0: ``sample(ts) -> Kinematics``."""
+
+    def __init__(self, traj):
+        self.traj = traj
+
+    def sample(self, ts):
+        from armtrack.trajectory import Kinematics
+        k = self.traj.sample(ts)
+        pad = [(0, 0)] * (np.ndim(k.p) - 1) + [(0, 1)]
+        return Kinematics(np.pad(k.p, pad), np.pad(k.v, pad), np.pad(k.a, pad))
+
+
 class TargetTruth:
     """True target positions of each episode (T, B, 3), sampled once on a fine grid (m)."""
 
@@ -134,9 +153,8 @@ class TargetTruth:
             p = np.asarray(self.obj.sample(self.t).p, float)
             self.p = np.repeat(p[:, None], B, axis=1)
         else:
-            seeds = [spec.seed + b for b in range(B)]
-            self.p = np.stack([np.asarray(self.obj.simulate(self.t, np.random.default_rng(
-                np.random.SeedSequence([s, 7]))).p, float) for s in seeds], axis=1)
+            rngs = episode_streams(spec.seed, B, ["target"])["target"]
+            self.p = np.stack([np.asarray(self.obj.simulate(self.t, g).p, float) for g in rngs], axis=1)
 
     def at(self, ts):
         k = np.clip(np.round(np.asarray(ts, float) / self.dt).astype(int), 0, len(self.t) - 1)
@@ -166,7 +184,7 @@ def _build_tracking(spec: ScenarioSpec, robot, B):
     setup = TrackingSetup(robot, rig, imp, spec.duration, q0, offset=offset)
     tspec = tracker_spec(es)
     p_capture = truth.at(setup.frame_times)
-    track = run_vision_episodes(setup, tspec, p_capture, [spec.seed + b for b in range(B)])
+    track = run_vision_episodes(setup, tspec, p_capture, [int(e.entropy) for e in episode_seeds(spec.seed, B)])
     return track.reference(), None, q0, {"track": track, "truth": truth, "setup": setup}
 
 

@@ -61,7 +61,7 @@ def simulate_evaluator(robot, family, make_params, reference, duration, *, q0, s
     if np.any(np.abs(steps * dt - st) > 1e-9):
         raise InputError("sample times must be multiples of dt", path="sample_times")
     every = int(np.gcd.reduce(steps[steps > 0])) if np.any(steps > 0) else 1
-    p_d = reference.positions(st)[0]
+    p_d = reference.task(st)[0]
 
     def evaluate(kp, td):
         kp, td = np.atleast_1d(kp), np.atleast_1d(td)

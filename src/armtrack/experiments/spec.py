@@ -274,7 +274,8 @@ class ScenarioSpec:
     robot: RobotSpec = _f(RobotSpec(), type="table", toml=REQUIRED)
     controller: ControllerSpec = _f(ControllerSpec(), type="table", toml=REQUIRED)
     description: str | None = _f(None, type="string", toml=ABSENT)
-    seed: int = _f(0, type="integer", valid="[0, 2^63 - 1]")
+    seed: int = _f(0, type="integer", valid="[0, 2^63 - 1]",
+                   doc="episode b uses seed + b; each component of an episode has its own stream (armtrack.streams)")
     dt: float = _f(1e-3, type="number", unit="s", valid="[1e-6, 0.1]", doc="plant step")
     episodes: int = _f(1, type="integer", valid="[1, 100000]",
                        doc="B episodes simulated together (duration / dt x episodes <= 5e6)")

@@ -53,7 +53,7 @@ def error_budget(robot, track, t_log, tool_pos, p_true_log, p_true_frames, offse
     (their first two summed: ``p̂(t) − p(t)``) and ``"total"``.
     """
     from armtrack.robot import kinematics as kin
-    from armtrack.sim.reference import sample_reference
+    from armtrack.reference import sample_reference
     t_log = np.asarray(t_log, float)
     off = np.zeros(3) if offset is None else np.asarray(offset, float)
     K = len(track.t)

@@ -16,7 +16,7 @@ import numpy as np
 
 from armtrack.errors import InputError
 from armtrack.estimation import ESTIMATORS, constant_acceleration, constant_velocity, singer
-from armtrack.sim.reference import JointReference
+from armtrack.reference import JointReference
 
 __all__ = ["TOOL_DOWN", "ESTIMATOR_KINDS", "MOTIONS", "MOTION_DIM", "FEEDFORWARD", "TrackerSpec", "TrackingSetup", "VisionTrack",
            "concat_tracks", "subset_track"]

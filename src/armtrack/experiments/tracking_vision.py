@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 
 from armtrack.errors import InputError
+from armtrack.streams import episode_streams
 from armtrack.estimation.kalman import linear_measurement_problem
 from armtrack.experiments.tracking_spec import (MOTION_DIM, MOTIONS, TOOL_DOWN, TrackerSpec, TrackingSetup, VisionTrack,
                                                 concat_tracks)
@@ -424,24 +425,24 @@ def rig_center_default(rig):
 
 
 def episode_rngs(seeds, stream: int = 0):
-    """The pipeline's seed rule: (sensor, filter) generator lists, ``SeedSequence([seed, stream, 0 | 1])``.
+    """(camera, tracker) Generator lists of the episodes ``seeds``: the one seed rule of :mod:`armtrack.streams`.
 
-    Every tracker run with the same seeds and stream sees the same camera
-    noise (common random numbers); streams separate independent runs.
+    ``stream`` is the rule's ``run``: every tracker run with the same seeds
+    and stream sees the same camera noise (common random numbers); streams
+    separate independent runs.
     """
-    gm = [np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 0])) for s in seeds]
-    ge = [np.random.default_rng(np.random.SeedSequence([int(s), int(stream), 1])) for s in seeds]
-    return gm, ge
+    g = episode_streams(list(seeds), len(seeds), ("camera", "tracker"), run=stream)
+    return g["camera"], g["tracker"]
 
 
 def run_vision_episodes(setup: TrackingSetup, spec: TrackerSpec, p_capture, seeds, stream: int = 0,
                         truth=None) -> VisionTrack:
     """:func:`run_vision` one episode at a time (per-episode timing), stacked.
 
-    Episode b's sensor noise comes from ``SeedSequence([seeds[b], stream, 0])``
-    and its filter's randomness from ``SeedSequence([seeds[b], stream, 1])``,
-    so every tracker sees the *same* camera noise for the same seed and
-    stream (common random numbers).
+    Episode b's camera noise and its filter's randomness are its "camera"
+    and "tracker" streams (:func:`episode_rngs`), so every tracker sees the
+    *same* camera noise for the same seed and stream (common random
+    numbers), and a batch equals its single runs.
     """
     tracks = []
     for b, s in enumerate(seeds):

@@ -186,7 +186,7 @@ def joint_path(robot, p, v, a, coarse: int = 20):
 
 def table_reference(Q, QD, QDD, dt: float):
     """A joint reference playing tables (K, B, n) sampled at ``k dt`` (held after the end)."""
-    from armtrack.sim.reference import JointReference
+    from armtrack.reference import JointReference
 
     def fn(ts):
         k = np.minimum(np.rint(np.asarray(ts, float) / dt).astype(np.int64), Q.shape[0] - 1)

@@ -8,7 +8,7 @@ and :data:`DISTURBANCES` (``[[disturbances]] type``, with the fields each takes)
 from armtrack.sim.disturbances import DISTURBANCES, ForceImpulse, ForceStep, PayloadStep, TorqueNoise
 from armtrack.sim.integrators import INTEGRATORS, euler, rk4, semi_implicit_euler
 from armtrack.sim.plants import PLANTS, KinematicPlant, PlantEnv, RigidBodyPlant
-from armtrack.sim.reference import JointReference, constant_reference, joint_reference
+from armtrack.reference import JointReference, constant_reference, joint_reference
 from armtrack.sim.runlog import RunLog
 from armtrack.sim.simulator import episode_seeds, mechanical_energy, simulate
 

@@ -434,7 +434,7 @@ def run(robot, family, params, reference, plant, q0, qd0, B, N, dt, log_every, q
     use_soa = soa is not None and (layout == "soa" or (layout == "auto" and B >= SOA_MIN_B))
     from armtrack.control.base import as_gain
     from armtrack.robot.dynamics import inertials_of
-    from armtrack.sim.reference import sample_reference
+    from armtrack.reference import sample_reference
     from armtrack.sim.runlog import RunLog
     n = robot.n
     mdh = int(robot.convention == "mdh")

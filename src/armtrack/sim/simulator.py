@@ -27,14 +27,15 @@ from typing import Protocol
 
 import numpy as np
 
-from armtrack.control.base import Measurement, Reference, get_controller
+from armtrack.control.base import Measurement, get_controller
 from armtrack.errors import DivergenceError, InputError
 from armtrack.robot import kinematics as kin
 from armtrack.robot import dynamics as _dyn
 from armtrack.sim.disturbances import Schedule
 from armtrack.sim.integrators import get_integrator
 from armtrack.sim.plants import PlantEnv, RigidBodyPlant
-from armtrack.sim.reference import sample_reference
+from armtrack.reference import Reference, sample_reference
+from armtrack.streams import episode_seeds, stream
 from armtrack.sim.runlog import RunLog
 
 __all__ = ["simulate", "EstimatorHook", "mechanical_energy", "episode_seeds", "FAST_AUTO_MAX_B"]
@@ -69,24 +70,6 @@ def _period(rate, dt, name):
         raise InputError(f"{rate:g} Hz does not divide the plant rate {1 / dt:g} Hz "
                          "(rates must be plant rate / integer)", path=name)
     return int(k)
-
-
-def episode_seeds(seed, B: int) -> list[np.random.SeedSequence]:
-    """Per-episode seed sequences.
-
-    ``seed`` is an int (B = 1: that seed; B > 1: ``SeedSequence(seed).spawn(B)``)
-    or a sequence of B ints / SeedSequences (episode b uses entry b, so a batch
-    equals single runs with those seeds).
-    """
-    if seed is None:
-        raise InputError("a seed is required (randomness is passed in, never global)", path="seed")
-    if isinstance(seed, (int, np.integer, np.random.SeedSequence)):
-        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
-        return [ss] if B == 1 else ss.spawn(B)
-    seeds = list(seed)
-    if len(seeds) != B:
-        raise InputError(f"expected {B} per-episode seeds, got {len(seeds)}", path="seed")
-    return [s if isinstance(s, np.random.SeedSequence) else np.random.SeedSequence(int(s)) for s in seeds]
 
 
 def _batch_rng(seqs):
@@ -167,7 +150,7 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
         A registered name (``"computed_torque"``) or a family class.
     params : the family's Params, optional (default ``Params()``)
     reference : callable ``t -> Reference``
-        Fields (B, n) or broadcastable ((1, n)); see :mod:`armtrack.sim.reference`.
+        Fields (B, n) or broadcastable ((1, n)); see :mod:`armtrack.reference`.
     duration : float
         Simulated time (s); ``N = round(duration / dt)`` plant steps.
     q0, qd0 : (n,) or (B, n)
@@ -190,8 +173,12 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
         The controller's model (model mismatch); default the true robot and
         its own inertials (payload changes are *not* told to the controller).
     seed : int or sequence of B ints
-        See :func:`episode_seeds`.  Episode b's torque noise, controller,
-        sensor and estimator streams derive from its seed only.
+        The one seed rule (:mod:`armtrack.streams`): episode b's seed is
+        ``seed + b`` (or entry b), and its torque noise, controller, sensor
+        and estimator streams derive from that seed only, so episode b of a
+        batch is the single run with seed ``seed + b``.  (The controller and
+        estimator hooks receive one Generator for the batch: with B = 1 it
+        is the episode's own stream; no shipped controller draws from it.)
     log_every : int
         Log every k-th plant step (decimation); samples at k = 0, k, 2k, ... <= N.
     qd_bound : float
@@ -273,13 +260,13 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
                          f"takes {plant.command_type}", path="controller")
     step_fn = get_integrator(integrator)
     seqs = episode_seeds(seed, B)
-    sub = [s.spawn(4) for s in seqs]                 # noise, controller, sensor, estimator
-    noise_rngs = [np.random.default_rng(s[0]) for s in sub]
-    ctrl_rng = _batch_rng([s[1] for s in sub])
-    est_rng = _batch_rng([s[3] for s in sub])
+    # The one seed rule (armtrack.streams): each component of each episode has its own stream.
+    noise_rngs = [np.random.default_rng(stream(s, "noise")) for s in seqs]
+    ctrl_rng = _batch_rng([stream(s, "controller") for s in seqs])
+    est_rng = _batch_rng([stream(s, "estimator") for s in seqs])
     sched = Schedule(disturbances, B, n, dt, plant.inertials, noise_rngs)
-    noise = None if sensor_noise is None else SensorNoise(sensor_noise, [np.random.default_rng(s[2]) for s in sub],
-                                                          n, ks)
+    noise = None if sensor_noise is None else SensorNoise(
+        sensor_noise, [np.random.default_rng(stream(s, "sensor")) for s in seqs], n, ks)
     if sched.payloads and not isinstance(plant, RigidBodyPlant):
         raise InputError("payload changes need a rigid-body plant", path="disturbances")
     c_robot = robot if controller_robot is None else controller_robot

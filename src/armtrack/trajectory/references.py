@@ -95,8 +95,8 @@ def _scalar(x, name: str, positive=False, nonneg=False) -> float:
     return v
 
 
-class _Reference:
-    """Shared call syntax: ``ref(t)`` is ``ref.sample(t)``."""
+class _Path:
+    """A path generator (not a controller reference, see :mod:`armtrack.reference`): ``path(t)`` is ``path.sample(t)``."""
 
     def __call__(self, t) -> Kinematics:
         return self.sample(t)
@@ -106,7 +106,7 @@ class _Reference:
 
 
 @dataclass(frozen=True, eq=False)
-class Helix(_Reference):
+class Helix(_Path):
     """Helix about a vertical axis (seed 003 eq. 9 by default).
 
     ``x = cx + r sin(w t + phi)``, ``y = cy + r cos(w t + phi)``,
@@ -156,7 +156,7 @@ class Helix(_Reference):
 
 
 @dataclass(frozen=True, eq=False)
-class Circle(_Reference):
+class Circle(_Path):
     """Circle ``p = c + r cos(w t + phi) e1 + r sin(w t + phi) e2``.
 
     Parameters
@@ -224,7 +224,7 @@ class Circle(_Reference):
 
 
 @dataclass(frozen=True, eq=False)
-class Cosine(_Reference):
+class Cosine(_Path):
     """Per-coordinate cosine ``p_i = offset_i + A_i cos(w_i t + phi_i)``.
 
     Any space (joint angles in rad, task coordinates in m).
@@ -322,7 +322,7 @@ def _eval_held(spline, t0, t1, yend0, yend1, t) -> Kinematics:
 
 
 @dataclass(frozen=True, eq=False)
-class CubicSplineReference(_Reference):
+class CubicSplineReference(_Path):
     """C2 cubic spline through waypoints (joint or task space).
 
     Parameters
@@ -360,7 +360,7 @@ class CubicSplineReference(_Reference):
 
 
 @dataclass(frozen=True, eq=False)
-class QuinticSplineReference(_Reference):
+class QuinticSplineReference(_Path):
     """C4 quintic B-spline interpolating waypoints, with end velocity and acceleration.
 
     Parameters
@@ -421,7 +421,7 @@ class QuinticSplineReference(_Reference):
 
 
 @dataclass(frozen=True, eq=False)
-class CsvReference(_Reference):
+class CsvReference(_Path):
     """A sampled reference (time + values), interpolated.
 
     Build it with :func:`load_csv` (or directly from arrays).

@@ -38,6 +38,7 @@ from armtrack.experiments.tracking import (Group, PassThrough, PassThroughParams
                                            simulate_groups, target_truth, tool_target_error)
 from armtrack.experiments.tracking_vision import episode_rngs
 from armtrack.fileio import atomic_write_text
+from armtrack.streams import episode_streams
 
 __all__ = ["run", "PAPER", "SETTINGS", "episode_rngs"]
 
@@ -140,14 +141,13 @@ def _plant(robot, payload):
     return RigidBodyPlant(robot, inertials=_dyn.inertials_of(robot).with_payload(payload))
 
 
-def _episode_truth(target, t_frames, t_log, seeds, stream=7, full=False):
+def _episode_truth(target, t_frames, t_log, seeds, full=False):
     """Per-episode truth at frame and log times: (K, B, 3), (T, B, 3) [, (K, B, 9) ``[p, v, a]`` at frames]."""
     tu = np.union1d(t_frames, t_log)
     i_f = np.searchsorted(tu, t_frames)
     i_l = np.searchsorted(tu, t_log)
     pf, pl, xf = [], [], []
-    for s in seeds:
-        rng = np.random.default_rng(np.random.SeedSequence([int(s), stream, 2]))
+    for rng in episode_streams(list(seeds), len(seeds), ["target"])["target"]:      # the one seed rule
         p, _ = target_truth(target, tu, rng)
         pf.append(p[i_f])
         pl.append(p[i_l])
@@ -210,7 +210,7 @@ def _run_ilc(setup, S, robot, plant, pc, p_log, seeds, trials, dt, log_every, pr
     reference read ``L`` frames later): ILC is non-causal within a trial, so
     it may use the delayed measurement.
     """
-    from armtrack.sim.reference import sample_reference
+    from armtrack.reference import sample_reference
     spec = _specs(S)["raw"]
     h = S["ilc"]["period_s"]
     lat = setup.imperfections.latency_frames / setup.rig.frame_rate
