@@ -334,7 +334,7 @@ def ik_path(robot, P, q_prev) -> np.ndarray:
     for i in range(K):                           # continuation along the path: sequential by nature
         qt = q.copy()
         for _ in range(8):
-            T, J = fkine_jacobian(robot, qt, backend="numpy")
+            T, J = fkine_jacobian(robot, qt, backend="numba")      # ~25 us a call against ~400 us
             e = P[i] - T[:3, 3]
             if np.linalg.norm(e) < 1e-12:
                 break

@@ -17,7 +17,16 @@ SMALL = {
     "kf": {},
     "ekf": {},
     "ukf": {},
+    "imm": dict(Pi=[[0.95, 0.05], [0.1, 0.9]]),
 }
+
+
+def _motion_for(name, motion):
+    """The IMM takes a tuple of modes: the problem's model and a 100x noisier copy of it."""
+    if name != "imm":
+        return motion
+    from armtrack.estimation.motion import LinearMotion
+    return (motion, LinearMotion(motion.F, 100 * motion.Q, motion.dt))
 
 
 def test_registry_names():
@@ -37,7 +46,7 @@ def test_conformance(name):
     xs, zs = simulate(motion, meas, m0, P0, 12, 4, np.random.default_rng(0))
     zs[3, 1] = np.nan
     est_cls = get_estimator(name)
-    p = make_params(name, motion, meas, **SMALL[name])
+    p = make_params(name, _motion_for(name, motion), meas, **SMALL[name])
     rng = np.random.default_rng(1)
     st = est_cls.init(p, rng, m0, P0, batch=4)
     for k in range(12):

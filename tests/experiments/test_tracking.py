@@ -139,3 +139,73 @@ def test_unknown_estimator_lists_valid_names():
     from armtrack.errors import InputError
     with pytest.raises(InputError, match="valid"):
         TrackerSpec("x", "kalmanish")
+
+
+def test_imm_tracker_with_two_identical_modes_is_the_ekf_tracker(robot, rig):
+    """The IMM tracker's machinery (mixing, mode probabilities, combination) is exact when both modes are the
+    same model: it must then equal the EKF tracker on the same pixels, step for step (two code paths)."""
+    target = CosineTarget()
+    imp = Imperfections(sigma_px=0.5, latency_frames=2, p_drop=0.2)
+    setup = TrackingSetup(robot, rig, imp, 1.0, initial_configuration(robot, (0.55, -0.25, 0.3)))
+    pf = np.stack([target_truth(target, setup.frame_times)[0]] * 2, 1)
+    from armtrack.estimation import constant_acceleration
+    from armtrack.experiments import tracking_vision as TV
+    ekf = run_vision(setup, TrackerSpec("e", "ekf", motion="ca", q=0.01), pf, *_rngs(2, 0))
+    orig = TV._imm_models
+
+    def same_modes(spec, rig_, mot, opts):
+        models, o = orig(spec, rig_, mot, opts)
+        return (constant_acceleration(rig_.dt, spec.q), models[1]), o
+    TV._imm_models = same_modes
+    try:
+        imm = run_vision(setup, TrackerSpec("i", "imm", motion="ca", q=0.01, options={"p_switch": 0.3}), pf,
+                         *_rngs(2, 0))
+    finally:
+        TV._imm_models = orig
+    np.testing.assert_allclose(imm.p_est, ekf.p_est, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(imm.q_ref, ekf.q_ref, rtol=0, atol=1e-8)
+
+
+def test_imm_tracker_options_are_checked(robot, rig):
+    from armtrack.errors import InputError
+    from armtrack.experiments.tracking_vision import check_tracker
+    with pytest.raises(InputError, match="motion must be ca or singer"):
+        check_tracker(TrackerSpec("i", "imm", motion="cv"), rig, 0.5)
+    with pytest.raises(InputError, match="p_switch"):
+        check_tracker(TrackerSpec("i", "imm", motion="ca", options={"p_switch": 1.5}), rig, 0.5)
+
+
+def test_a_filter_that_loses_the_target_restarts_its_track(robot, rig, monkeypatch):
+    """A non-finite estimate (every particle weight zero) must not become NaN commands: the track is dropped,
+    counted in ``lost``, and started again from two agreeing points."""
+    import dataclasses as dc
+
+    from armtrack.estimation import BootstrapPF
+    target = CosineTarget()
+    imp = Imperfections(sigma_px=0.5, latency_frames=2, p_drop=0.0)
+    setup = TrackingSetup(robot, rig, imp, 3.0, initial_configuration(robot, (0.55, -0.25, 0.3)))
+    pf = np.stack([target_truth(target, setup.frame_times)[0]] * 2, 1)
+    real, calls = BootstrapPF.estimate, {"n": 0}
+
+    def flaky(params, state):
+        e = real(params, state)
+        calls["n"] += 1
+        if calls["n"] == 15:                     # episode 0 loses its target once
+            mean = e.mean.copy()
+            mean[0] = np.nan
+            return dc.replace(e, mean=mean)
+        return e
+    monkeypatch.setattr(BootstrapPF, "estimate", staticmethod(flaky))
+    tr = run_vision(setup, TrackerSpec("s", "sir", options=dict(n_particles=200)), pf, *_rngs(2, 0))
+    (k_lost,) = np.flatnonzero(tr.lost[:, 0])
+    assert not tr.lost[:, 1].any()
+    assert not tr.started[k_lost, 0] and tr.started[k_lost - 1, 0]
+    again = k_lost + np.flatnonzero(tr.started[k_lost:, 0])[0]
+    assert again - k_lost <= 3                       # two agreeing points, then running again
+    assert np.all(np.isfinite(tr.p_cmd[again:, 0])) and np.all(np.isfinite(tr.q_ref))
+    # a second after the restart, episode 0 tracks as well as episode 1, which never lost its target
+    j = again + 30
+    k = np.round(tr.t_capture[j:] * rig.frame_rate).astype(int)
+    e = np.linalg.norm(tr.p_est[j:] - pf[k], axis=-1)
+    rmse = np.sqrt(np.mean(e ** 2, axis=0))
+    assert rmse[0] < 1.5 * rmse[1] + 1e-3, rmse

@@ -5,7 +5,7 @@ files::
 
     >>> from armtrack.estimation import ESTIMATORS
     >>> sorted(ESTIMATORS)
-    ['auxiliary', 'ekf', 'gspf', 'kf', 'lpf', 'regularized', 'sir', 'ukf']
+    ['auxiliary', 'ekf', 'gspf', 'imm', 'kf', 'lpf', 'regularized', 'sir', 'ukf']
 
 ``get_estimator(name)`` returns the family class (pure ``init`` / ``predict`` /
 ``update`` / ``step`` / ``estimate``), ``make_params(name, motion,
@@ -26,6 +26,7 @@ from .base import (
     run_filter,
     weighted_mean_cov,
 )
+from .imm import IMMParams, IMMState, InteractingMultipleModel, imm_loglik, mode_probabilities
 from .kalman import (
     ExtendedKalmanFilter,
     GaussianState,
@@ -97,6 +98,11 @@ __all__ = [
     "KalmanFilter",
     "ExtendedKalmanFilter",
     "UnscentedKalmanFilter",
+    "IMMParams",
+    "IMMState",
+    "InteractingMultipleModel",
+    "mode_probabilities",
+    "imm_loglik",
     "RESAMPLERS",
     "get_resampler",
     "effective_sample_size",

@@ -8,12 +8,14 @@
 from __future__ import annotations
 
 from ..errors import InputError
+from .imm import InteractingMultipleModel
 from .kalman import ExtendedKalmanFilter, KalmanFilter, UnscentedKalmanFilter
 from .particle import AuxiliaryPF, BootstrapPF, GaussianSumPF, RegularizedPF
 from .proposal import LinearizedProposalPF
 
 __all__ = ["ESTIMATORS", "get_estimator", "make_params"]
 
+#: Estimator families by the name a scenario's ``[estimator] type`` (and :func:`get_estimator`) uses.
 ESTIMATORS = {
     "sir": BootstrapPF,
     "regularized": RegularizedPF,
@@ -23,6 +25,7 @@ ESTIMATORS = {
     "kf": KalmanFilter,
     "ekf": ExtendedKalmanFilter,
     "ukf": UnscentedKalmanFilter,
+    "imm": InteractingMultipleModel,
 }
 
 

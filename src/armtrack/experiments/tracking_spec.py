@@ -194,6 +194,8 @@ class VisionTrack:
     q0 : (B, n)
     loglik : (K, B) predictive log-likelihood of each frame's triangulated point (filters only; NaN elsewhere)
     blend : (B,) bool, the episode's reference blends consecutive frames' predictions (:meth:`_hold`)
+    lost : (K, B) bool, the filter lost the target at frame k (non-finite estimate): the track was dropped
+        and starts again (filters only; all False elsewhere)
     """
 
     t: np.ndarray
@@ -215,6 +217,7 @@ class VisionTrack:
     q0: np.ndarray
     blend: np.ndarray | None = None
     loglik: np.ndarray | None = None
+    lost: np.ndarray | None = None
 
     @property
     def B(self) -> int:
@@ -285,7 +288,9 @@ def concat_tracks(tracks) -> VisionTrack:
     kw = {}
     for f in dataclasses.fields(VisionTrack):
         v = getattr(f0, f.name)
-        if f.name in ("t", "t_capture", "fps"):
+        if v is None or any(getattr(tr, f.name) is None for tr in tracks):
+            kw[f.name] = None
+        elif f.name in ("t", "t_capture", "fps"):
             kw[f.name] = v
         elif f.name in ("q0", "blend"):
             kw[f.name] = np.concatenate([getattr(tr, f.name) for tr in tracks], axis=0)
@@ -299,7 +304,9 @@ def subset_track(track: VisionTrack, keep) -> VisionTrack:
     kw = {}
     for f in dataclasses.fields(VisionTrack):
         v = getattr(track, f.name)
-        if f.name in ("t", "t_capture", "fps"):
+        if v is None:
+            kw[f.name] = None
+        elif f.name in ("t", "t_capture", "fps"):
             kw[f.name] = v
         elif f.name in ("q0", "blend"):
             kw[f.name] = v[keep]

@@ -88,7 +88,7 @@ def _build_filter(spec: TrackerSpec, rig, sigma_px):
     from armtrack.sensing import StereoPixelLikelihood
     dim = MOTION_DIM[spec.motion]
     mot = MOTIONS[spec.motion](rig.dt, spec.q, spec.tau)
-    robust = spec.robust if spec.estimator not in ("ukf", "ekf", "kf") else "gaussian"
+    robust = spec.robust if spec.estimator not in ("ukf", "ekf", "kf", "imm") else "gaussian"
     lik_opts = {k: spec.options[k] for k in ("nu", "p_outlier") if k in spec.options}
     lik = StereoPixelLikelihood(rig, sigma_px=sigma_px, robust=robust, dim_x=dim, **lik_opts)
     fam = get_estimator(spec.estimator)
@@ -96,7 +96,33 @@ def _build_filter(spec: TrackerSpec, rig, sigma_px):
     if problem:
         raise InputError(problem, path="estimator")
     fam_opts = {k: v for k, v in spec.options.items() if k not in ("nu", "p_outlier", "model")}
+    if spec.estimator == "imm":
+        mot, fam_opts = _imm_models(spec, rig, mot, fam_opts)
     return fam, make_params(spec.estimator, mot, lik, **fam_opts), dim
+
+
+def _imm_models(spec: TrackerSpec, rig, mot, opts: dict):
+    """The IMM's modes for the tracker: a quiet CV mode and the spec's own 9-state model.
+
+    ``options``: ``q_cv`` (the CV mode's density, m^2/s^3, default 0.002, the
+    particle filters' held-out choice), ``p_switch`` (per-frame switching
+    probability of the symmetric two-mode chain, default 0.02); the rest
+    (``mu0``, ``prob_floor``) go to :class:`~armtrack.estimation.IMMParams`.
+    The CV mode is zero-padded to 9 states (acceleration reset to zero), so
+    the mixture's mean carried by the spec's model over the latency is the
+    exact mixture prediction (the CV mode contributes no acceleration).
+    """
+    if MOTION_DIM[spec.motion] != 9:
+        raise InputError(f"the IMM tracker pairs a CV mode with a 9-state model: motion must be ca or singer, "
+                         f"got {spec.motion!r}", path="estimator.motion")
+    opts = dict(opts)
+    q_cv = float(opts.pop("q_cv", 0.002))
+    p = float(opts.pop("p_switch", 0.02))
+    if not (0.0 < p < 1.0) or not np.isfinite(q_cv) or q_cv < 0:
+        raise InputError(f"expected 0 < p_switch < 1 and q_cv >= 0, got p_switch={p}, q_cv={q_cv}",
+                         path="estimator.options")
+    opts["Pi"] = np.array([[1.0 - p, p], [p, 1.0 - p]])
+    return (MOTIONS["cv"](rig.dt, q_cv, spec.tau), mot), opts
 
 
 def check_tracker(spec: TrackerSpec, rig, sigma_px: float) -> None:
@@ -299,6 +325,7 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
     last = np.full(B, -np.inf)           # capture time of the last measurement a track used
     acc = spec.feedforward == "acc"
     loglik = np.full((K, B), np.nan)
+    track_lost = np.zeros((K, B), bool)
     prev = None
     for k in range(K):
         t0 = time.perf_counter()
@@ -369,6 +396,13 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
             st = st | new
             if state is not None:
                 est = fam.estimate(params, state)
+                bad = st & ~np.all(np.isfinite(est.mean), axis=-1)
+                if bad.any():
+                    # a filter that lost the target altogether (every particle weight zero, or a numerical
+                    # failure): the track is dropped, counted, and starts again from two agreeing points
+                    st = st & ~bad
+                    pend["t"][bad] = np.nan
+                    track_lost[k, bad] = True
                 prev = (est.mean, est.cov)
                 x = np.zeros((B, 9))
                 x[:, :est.mean.shape[1]] = est.mean
@@ -415,7 +449,7 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
                        qdd_ref=qdd_ref, p_est=out["p_est"], cov_est=cov_est, p_cmd=out["p_cmd"],
                        v_cmd=out["v_cmd"], a_cmd=out["a_cmd"], started=started, valid=meas.valid,
                        z_tri=out["z_tri"], ik_residual=ik_res, compute_s=comp, q0=q0,
-                       blend=np.full(B, bool(spec.blend and spec.predict)), loglik=loglik)
+                       blend=np.full(B, bool(spec.blend and spec.predict)), loglik=loglik, lost=track_lost)
 
 
 def rig_center_default(rig):

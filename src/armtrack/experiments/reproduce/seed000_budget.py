@@ -32,6 +32,11 @@ __all__ = ["choose_models", "budgets", "goals", "CONDITIONS", "run_conditions", 
 HELDOUT_SEEDS = (1000, 1001, 1002, 1003, 1004)
 
 
+#: Candidates of the IMM's CA mode (m^2/s^5).
+IMM_GRID = tuple(("ca", q, 1.0) for q in (0.003, 0.01, 0.03, 0.1, 0.3, 1.0))
+IMM_QUICK_GRID = (("ca", 0.03, 1.0), ("ca", 0.3, 1.0))
+
+
 def choose_models(setup, base_specs, p_capture, *, quick=False, progress=None):
     """Each filter's ``(motion, q, tau)`` by held-out predictive likelihood.
 
@@ -51,6 +56,10 @@ def choose_models(setup, base_specs, p_capture, *, quick=False, progress=None):
     for k in ("gspf", "sir"):
         out[k], tables[k] = select_motion(setup, base_specs[k], pc, seeds, tuple(dict.fromkeys(pf_grid)),
                                           progress=progress)
+    # The IMM's CV mode is fixed (options q_cv); its CA mode's density is chosen on a CA grid that reaches
+    # manoeuvre levels (the mode only has to explain the frames the CV mode cannot).
+    out["imm"], tables["imm"] = select_motion(setup, base_specs["imm"], pc, seeds,
+                                              IMM_QUICK_GRID if quick else IMM_GRID, progress=progress)
     return out, {"heldout_seeds": seeds, "tables": tables,
                  "chosen": {k: {"motion": v.motion, "q": v.q, "tau": v.tau} for k, v in out.items()}}
 
@@ -98,7 +107,7 @@ CONDITIONS = {
 
 
 def _condition_spec(spec: TrackerSpec, cond, sigma_px):
-    if spec.estimator in ("ukf", "ekf", "kf"):
+    if spec.estimator in ("ukf", "ekf", "kf", "imm"):
         if cond.get("imp", {}).get("noise") == "student_t":
             nu = cond["imp"]["nu"]
             return replace(spec, sigma_px=sigma_px * float(np.sqrt(nu / (nu - 2.0))))
@@ -157,6 +166,7 @@ def run_conditions(setup, specs, target_truth_fn, seeds, S, plant, *, dt, log_ev
             "max_error_m": float(np.mean(m["max_error_m"][ok])) if ok.any() else None,
             "settled_fraction": float(np.mean(m["settled"])), "diverged_seeds": int((~ok).sum()),
             "commanded_rmse_m": float(np.nanmean(com)), "estimate_rmse_m": float(np.nanmean(est)),
+            "track_losses": int(parts[gi].lost.sum()) if parts[gi].lost is not None else 0,
         }
     return out
 
@@ -239,13 +249,15 @@ def report_conditions(rep, res, plt):
             v = d[ek]
             rmse = "diverged" if v["rmse_m"] is None else f"{v['rmse_m'] * 1e3:.2f} ± {v['rmse_m_std'] * 1e3:.2f}"
             rows.append([d["label"], ek.upper(), rmse, f"{v['commanded_rmse_m'] * 1e3:.2f}",
-                         f"{v['estimate_rmse_m'] * 1e3:.2f}", f"{v['settled_fraction'] * 100:.0f}%"])
+                         f"{v['estimate_rmse_m'] * 1e3:.2f}", f"{v['settled_fraction'] * 100:.0f}%",
+                         str(v.get("track_losses", 0))])
     rep.table(["condition", "tracker", "closed-loop RMSE (mm)", "commanded target RMSE (mm)",
-               "estimate at capture RMSE (mm)", "settled < 5 mm"], rows,
+               "estimate at capture RMSE (mm)", "settled < 5 mm", "tracks lost (restarted)"], rows,
               caption="Every estimator (with its held-out-chosen motion model and the servo of the main table) under "
                       "each condition; the particle filters' pixel likelihood models the condition (outlier mixture "
                       "for wrong matches, Student-t for heavy tails), the UKF stays Gaussian. Mean ± std over seeds; "
-                      "all estimators see the same camera noise.")
+                      "all estimators see the same camera noise. A filter whose estimate becomes non-finite (every "
+                      "particle weight zero) loses its track; it is counted and the track starts again.")
     fig, ax = plt.subplots(figsize=(11, 4))
     cn = list(cond)
     x = np.arange(len(cn))

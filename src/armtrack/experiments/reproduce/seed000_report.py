@@ -174,7 +174,7 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
     rep.figure(fig, "fig6_trajectory", "True target, triangulated points, GSPF estimate and tool path (seed 0).")
 
     # ---- Fig. 7: comparison
-    main_keys = ["gspf", "sir", "ukf", "jac", "arc", "adrc", "oracle"]
+    main_keys = [k for k in ("gspf", "sir", "ukf", "imm", "jac", "arc", "adrc", "oracle") if k in {p[0] for p in plan}]
     labels = {p[0]: p[1] for p in plan}
     fig, ax = plt.subplots(1, 2, figsize=(13, 4.8))
     ax[0].plot(p_log[:, b0, 1], p_log[:, b0, 0], "k-", lw=2.5, label="target")
@@ -318,12 +318,13 @@ def _goals_reading(res) -> str:
         return b[k][p]["rmse_m"] * 1e3
 
     pf = [k for k in ("gspf", "sir") if k in b]
-    worst = max(b[k]["control_share"] for k in pf + ["ukf"])
-    est = ", ".join("%s %.2f" % (k.upper(), mm(k, "estimate")) for k in pf + ["ukf"])
-    pred = ", ".join("%s %.2f" % (k.upper(), mm(k, "prediction")) for k in pf + ["ukf"])
+    gauss = [k for k in ("ukf", "imm") if k in b]
+    worst = max(b[k]["control_share"] for k in pf + gauss)
+    est = ", ".join("%s %.2f" % (k.upper(), mm(k, "estimate")) for k in pf + gauss)
+    pred = ", ".join("%s %.2f" % (k.upper(), mm(k, "prediction")) for k in pf + gauss)
     ik = max(mm(k, "reference") for k in pf)
     by = {m["key"]: m for m in res["methods"]}
-    ratio = float(np.mean([by[k]["max_error_m"] / by[k]["rmse_m"] for k in pf + ["ukf"] if k in by]))
+    ratio = float(np.mean([by[k]["max_error_m"] / by[k]["rmse_m"] for k in pf + gauss if k in by]))
     servo = max(mm(k, "servo") for k in pf)
     return (f"Reading the budget: control adds at most {100 * (worst - 1):.0f}% to the commanded target's error "
             f"(IK and servo parts up to {ik:.2f} and {servo:.2f} mm for the particle filters). What remains is the "
@@ -331,6 +332,6 @@ def _goals_reading(res) -> str:
             f"({pred} mm). The bound rows show that this is the motion model, not control: with the true state the "
             f"same pipeline reaches {mm('oracle', 'total'):.2f} mm, and a Kalman filter that knows the target's true "
             f"motion {mm('true_kf', 'total'):.2f} mm. The particle filters keep a constant-velocity model (see the "
-            "model choice above), which is why their prediction part exceeds the UKF's. Settling below 5 mm within "
+            "model choice above), which is why their prediction part exceeds the UKF's and the IMM's. Settling below 5 mm within "
             "3 s needs the maximum error over the rest of the run below 5 mm; the trackers' max / RMSE ratio is "
             f"{ratio:.1f}, so that needs an RMSE of about {5.0 / ratio:.1f} mm, below every pixel-only tracker here.")
