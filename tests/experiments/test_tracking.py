@@ -196,7 +196,7 @@ def test_a_filter_that_loses_the_target_restarts_its_track(robot, rig, monkeypat
             return dc.replace(e, mean=mean)
         return e
     monkeypatch.setattr(BootstrapPF, "estimate", staticmethod(flaky))
-    tr = run_vision(setup, TrackerSpec("s", "sir", options=dict(n_particles=200)), pf, *_rngs(2, 0))
+    tr = run_vision(setup, TrackerSpec("s", "sir", max_misses=0, options=dict(n_particles=200)), pf, *_rngs(2, 0))
     (k_lost,) = np.flatnonzero(tr.lost[:, 0])
     assert not tr.lost[:, 1].any()
     assert not tr.started[k_lost, 0] and tr.started[k_lost - 1, 0]
@@ -209,3 +209,31 @@ def test_a_filter_that_loses_the_target_restarts_its_track(robot, rig, monkeypat
     e = np.linalg.norm(tr.p_est[j:] - pf[k], axis=-1)
     rmse = np.sqrt(np.mean(e ** 2, axis=0))
     assert rmse[0] < 1.5 * rmse[1] + 1e-3, rmse
+
+
+def test_a_track_the_measurements_keep_contradicting_is_deleted_and_restarted(robot, rig):
+    """The target jumps 8 cm at frame 45 (a track gone wrong looks the same to the filter).  A particle filter
+    with an outlier-mixture likelihood explains every later frame as an outlier and never recovers; with the
+    gate-miss deletion (max_misses = 3) the track is deleted within 3 frames and restarts on the target."""
+    target = CosineTarget()
+    imp = Imperfections(sigma_px=0.5, latency_frames=2, p_drop=0.0)
+    setup = TrackingSetup(robot, rig, imp, 3.0, initial_configuration(robot, (0.55, -0.25, 0.3)))
+    pf = np.stack([target_truth(target, setup.frame_times)[0]] * 2, 1)
+    pf[45:] += np.array([0.0, 0.08, 0.0])
+    err = {}
+    for m in (0, 3):
+        spec = TrackerSpec("g", "gspf", q=0.002, robust="mixture", max_misses=m,
+                           options=dict(n_components=3, n_samples=150, p_outlier=0.05))
+        tr = run_vision(setup, spec, pf, *_rngs(2, 0))
+        k = np.round(np.nan_to_num(tr.t_capture) * rig.frame_rate).astype(int)
+        e = np.linalg.norm(tr.p_est - pf[k], axis=-1)[tr.t >= 2.0]
+        err[m] = (np.sqrt(np.nanmean(e ** 2, axis=0)), tr)
+    assert np.all(err[0][0] > 0.03), err[0][0]          # stuck: the jump is "an outlier" for ever
+    assert np.all(err[3][0] < 0.005), err[3][0]         # deleted, restarted, tracking again
+    lost = err[3][1].lost
+    assert np.all((lost.sum(axis=0) >= 1) & (lost.sum(axis=0) <= 2)), lost.sum(axis=0)   # (a restart may need a retry)
+    k_del = np.flatnonzero(lost[:, 0])[0]
+    d_first = np.flatnonzero(np.isfinite(err[3][1].t_capture) & (np.round(np.nan_to_num(err[3][1].t_capture)
+                                                                           * rig.frame_rate) >= 45))[0]
+    assert 0 <= k_del - d_first <= 2                    # the third contradicting frame
+    assert not err[0][1].lost.any()

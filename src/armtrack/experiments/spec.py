@@ -231,6 +231,8 @@ class EstimatorSpec:
                          doc="gated two-point track start, or from the first point")
     max_coast_s: float = _f(0.5, type="number > 0", unit="s",
                             doc="no measurement for longer: hold the command, restart the track on reappearance")
+    max_misses: int = _f(3, type="integer", valid="[0, 1000]",
+                         doc="delete and restart a track after this many gate misses in a row (0: never)")
     predict: bool = _f(True, type="bool", doc="compensate the latency by prediction")
     extra_delay_s: float = _f(0.0, type="number", unit="s", valid="[0, 10]")
     robust: str = _f("gaussian", type="string", valid="robust", doc="pixel likelihood of the particle filters")

@@ -76,6 +76,13 @@ class TrackerSpec:
         Track management: after this long without a measurement the
         command stops extrapolating (it holds where it was heading), and a
         reappearing target starts a new track (``inf``: coast for ever).
+    max_misses : int
+        Track management (filters): a track whose last ``max_misses``
+        measured frames all fall outside its validation gate (the one-frame
+        predictive of the triangulated point, chi-square(3) at 0.999) is
+        deleted and starts again (``VisionTrack.lost``); 0: never.  With a
+        robust (outlier-mixture) likelihood a track that went wrong would
+        otherwise explain every later frame as an outlier and never recover.
     blend : bool
         With ``predict``, spread each frame's correction over one frame
         period (a C² reference, :meth:`VisionTrack._hold`) instead of jumping.
@@ -104,6 +111,7 @@ class TrackerSpec:
     blend: bool = True
     initiation: str = "two_point"
     max_coast_s: float = 0.5
+    max_misses: int = 3
     predict: bool = True
     extra_delay_s: float = 0.0
     robust: str = "gaussian"
@@ -123,6 +131,8 @@ class TrackerSpec:
             raise InputError("expected tau > 0 s", path="tau")
         if not (self.max_coast_s > 0):
             raise InputError("expected max_coast_s > 0 s (inf: never)", path="max_coast_s")
+        if isinstance(self.max_misses, bool) or int(self.max_misses) != self.max_misses or self.max_misses < 0:
+            raise InputError("expected max_misses an integer >= 0 (0: never delete)", path="max_misses")
         if self.initiation not in ("two_point", "single"):
             raise InputError(f"expected initiation 'two_point' or 'single', got {self.initiation!r}",
                              path="initiation")
@@ -194,8 +204,8 @@ class VisionTrack:
     q0 : (B, n)
     loglik : (K, B) predictive log-likelihood of each frame's triangulated point (filters only; NaN elsewhere)
     blend : (B,) bool, the episode's reference blends consecutive frames' predictions (:meth:`_hold`)
-    lost : (K, B) bool, the filter lost the target at frame k (non-finite estimate): the track was dropped
-        and starts again (filters only; all False elsewhere)
+    lost : (K, B) bool, the filter lost the target at frame k (non-finite estimate, or ``max_misses``
+        gate misses in a row): the track was deleted and starts again (filters only; all False elsewhere)
     """
 
     t: np.ndarray

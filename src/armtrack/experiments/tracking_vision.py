@@ -181,7 +181,7 @@ def _joint_rates(robot, q, v, a=None, damping=1e-3):
 _SPECIAL = ("raw", "oracle", "true_kf")
 
 
-def _predictive_loglik(mot, mean, cov, tri, rows, rig, sigma_px):
+def _predictive_loglik(mot, mean, cov, tri, rows, rig, sigma_px, d2=False):
     """Log density of this frame's triangulated point under the one-frame prediction: (B,), NaN off ``rows``.
 
     The previous posterior's mean and covariance (moment-matched for the
@@ -190,6 +190,8 @@ def _predictive_loglik(mot, mean, cov, tri, rows, rig, sigma_px):
     with ``R`` its first-order triangulation covariance.  Summed over held-out
     frames, this is the measurement likelihood by which
     :func:`armtrack.experiments.tracking_models.select_motion` picks a model.
+    With ``d2`` also the point's squared Mahalanobis distance (B,) under the
+    same density: the validation gate of the track management.
     """
     from armtrack.sensing import triangulation_covariance
     r = np.flatnonzero(rows)
@@ -202,7 +204,11 @@ def _predictive_loglik(mot, mean, cov, tri, rows, rig, sigma_px):
     out = np.full(mean.shape[0], np.nan)
     out[r] = -0.5 * np.sum(y * y, -1) - np.log(np.abs(np.diagonal(L, axis1=1, axis2=2))).sum(-1) \
         - 1.5 * np.log(2 * np.pi)
-    return out
+    if not d2:
+        return out
+    g = np.full(mean.shape[0], np.nan)
+    g[r] = np.sum(y * y, -1)
+    return out, g
 
 
 #: Gate of the two-point track initiation: the chi-square(3) quantile at 0.999.
@@ -326,6 +332,7 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
     acc = spec.feedforward == "acc"
     loglik = np.full((K, B), np.nan)
     track_lost = np.zeros((K, B), bool)
+    misses = np.zeros(B, int)            # gate misses in a row of each track (frames with a measurement)
     prev = None
     for k in range(K):
         t0 = time.perf_counter()
@@ -375,7 +382,21 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
             x, P = (kf.pva(), kf.P[:, :3, :3]) if kf.m is not None else (x_hold, c_hold)
         else:
             if prev is not None and (ok & st).any():
-                loglik[k] = _predictive_loglik(mot, *prev, tri, ok & st, rig, sigma_px)
+                loglik[k], d2 = _predictive_loglik(mot, *prev, tri, ok & st, rig, sigma_px, d2=True)
+                seen = ok & st & np.isfinite(d2)
+                misses[seen] = np.where(d2[seen] > INIT_GATE, misses[seen] + 1, 0)
+                if spec.max_misses:
+                    gone = seen & (misses >= spec.max_misses)
+                    if gone.any():
+                        # the measurements have disagreed with the track for max_misses frames in a row: the
+                        # track went wrong (a filter with an outlier mixture would explain them all away);
+                        # delete it, count it, and start again from this frame's point
+                        st = st & ~gone
+                        misses[gone] = 0
+                        track_lost[k, gone] = True
+                        pend["p"][gone] = tri[gone]
+                        pend["R"][gone] = triangulation_covariance(rig, tri[gone], sigma_px)
+                        pend["t"][gone] = tc
             if state is not None:
                 _, state = fam.step(params, state, zk, rngs_est)
             if new.any():

@@ -233,10 +233,13 @@ def _run_ilc(setup, S, robot, plant, pc, p_log, seeds, trials, dt, log_every, pr
         log, ctime, ticks = simulate_groups(setup, tr, [g], dt=dt, log_every=log_every, plant=plant)
         err = tool_target_error(log, p_log)
         m = episode_metrics(log.t, err, S["threshold_m"], S["window_start_s"], S["min_hold_s"])
-        per_trial.append({"trial": j + 1, "rmse_m": float(m["rmse_m"].mean()), "rmse_m_std": float(m["rmse_m"].std()),
-                          "max_error_m": float(m["max_error_m"].mean()),
+        ok = ~m["diverged"]          # a diverged seed (dropped from the run) is counted, not averaged as NaN
+        per_trial.append({"trial": j + 1, "rmse_m": float(m["rmse_m"][ok].mean()) if ok.any() else None,
+                          "rmse_m_std": float(m["rmse_m"][ok].std()) if ok.any() else None,
+                          "max_error_m": float(m["max_error_m"][ok].mean()) if ok.any() else None,
                           "tracking_time_s": float(m["tracking_time_censored_s"].mean()),
-                          "settled_fraction": float(m["settled"].mean()), "gamma_p": gam[j]})
+                          "settled_fraction": float(m["settled"].mean()), "gamma_p": gam[j],
+                          "diverged_seeds": int((~ok).sum())})
         last = (tr, log, err, ctime, ticks)
         if j < trials - 1:
             # error on the ILC table grid (log is every log_every * dt = h)

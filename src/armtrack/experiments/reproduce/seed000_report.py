@@ -51,8 +51,8 @@ def _comparison(res, S):
         "2-core machine. The joint controllers run at 500 Hz inside the simulation and are not included.",
     ]
     it = res.get("ilc_trials") or []
-    if it:
-        best = min(it, key=lambda x: x["rmse_m"])
+    if it and any(x["rmse_m"] is not None for x in it):
+        best = min((x for x in it if x["rmse_m"] is not None), key=lambda x: x["rmse_m"])
         notes.append(f"[8] ILC is reported on its last trial ({it[-1]['trial']}); its best trial was {best['trial']} "
                      f"(RMSE {best['rmse_m'] * 1e3:.2f} mm, tracking time {best['tracking_time_s']:.2f} s). ILC learns "
                      "from the capture-aligned error of earlier runs of the *same* target motion, which no other "
@@ -255,14 +255,19 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
 
     # ---- ILC
     fig, ax = plt.subplots(figsize=(6, 3.6))
-    tri = res["ilc_trials"]
+    tri = [x for x in res["ilc_trials"] if x["rmse_m"] is not None]
     ax.errorbar([x["trial"] for x in tri], [x["rmse_m"] * 1e3 for x in tri], [x["rmse_m_std"] * 1e3 for x in tri],
                 marker="o", capsize=3)
+    for x in tri:
+        if x.get("diverged_seeds"):
+            ax.annotate(f"{x['diverged_seeds']} diverged", (x["trial"], x["rmse_m"] * 1e3), fontsize=7,
+                        textcoords="offset points", xytext=(0, 8), ha="center")
     ax.set_xlabel("trial")
     ax.set_ylabel("RMSE (mm)")
     ax.set_title("[8] variable-gain ILC: RMSE per trial")
-    rep.figure(fig, "fig_ilc_trials", "ILC learning curve (mean ± std over seeds). The table reports the last "
-               "trial; the learning trials before it are not counted in its tracking time.")
+    rep.figure(fig, "fig_ilc_trials", "ILC learning curve (mean ± std over the seeds that did not diverge; a "
+               "diverged seed is dropped from its trial and counted). The table reports the last trial; the learning "
+               "trials before it are not counted in its tracking time.")
 
     # ---- other targets
     rep.heading("The PF tracker on other target motions")
