@@ -8,17 +8,17 @@ episode's seed alone::
 
     SeedSequence(episode_seed, spawn_key=(run, STREAMS[name]))
 
-=============  ==============================================================
-stream name    what draws from it
-=============  ==============================================================
-``noise``      disturbances of the plant (torque noise)
-``controller`` the controller family's ``init`` (B = 1: its own stream)
-``sensor``     joint-sensor noise (``simulate(sensor_noise=...)``)
-``estimator``  the estimator hook of ``simulate``
-``target``     a random target's motion (random walk, manoeuvres)
-``camera``     the stereo camera: pixel noise, drops, outliers, occlusions
-``tracker``    the vision tracker's filter (particle-filter draws)
-=============  ==============================================================
+==============  ===========================================================
+stream name     what draws from it
+==============  ===========================================================
+``noise``       disturbances of the plant (torque noise)
+``controller``  the controller family's ``init`` (B = 1: its own stream)
+``sensor``      joint-sensor noise (``simulate(sensor_noise=...)``)
+``estimator``   the estimator hook of ``simulate``
+``target``      a random target's motion (random walk, manoeuvres)
+``camera``      the stereo camera: pixel noise, drops, outliers, occlusions
+``tracker``     the vision tracker's filter (particle-filter draws)
+==============  ===========================================================
 
 ``run`` separates independent repetitions with the same episode seeds (an
 ILC trial, a held-out model-selection run): with the same seeds and run,

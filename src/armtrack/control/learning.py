@@ -371,9 +371,9 @@ def grid_candidates(params: IterativePDParams, rng: np.random.Generator) -> np.n
 
 @dataclass(eq=False)
 class IterativePDResult:
-    """Record of an iterative PD optimisation.
+    """Record of an iterative PD optimisation: arrays over iterations i = 1..I, in evaluation order.
 
-    Attributes (arrays over iterations i = 1..I, in evaluation order)
+    Attributes
     ----------
     kp, td : (I,) candidate gains
     w_max : (I,) the candidate's max spatial error (inf if it diverged)

@@ -26,7 +26,7 @@ Both act on the *task-space* position error ``e = p_d - p(q)`` and its rate
 Shapes: q, qd, commands (B, n); gains scalar, (3,) or (B, 3) (one value per
 task axis, so one batched run sweeps gains across episodes).
 
-Both laws run in the simulator's compiled loop (their ``FUSED_LAW``s are
+Both laws run in the simulator's compiled loop (their ``FUSED_LAW`` laws are
 in :mod:`armtrack.control._task_numba`); control/ never imports sim/.
 """
 

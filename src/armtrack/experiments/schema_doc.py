@@ -20,7 +20,9 @@ from armtrack.experiments.spec import ABSENT, REQUIRED, SECTIONS, names
 
 __all__ = ["field_rows", "parameter_rows", "markdown", "FIELD_HEADER", "PARAMETER_HEADER"]
 
+#: Columns of :func:`field_rows` (one row per field of every section).
 FIELD_HEADER = ("field", "type", "unit", "default", "valid values", "description")
+#: Columns of :func:`parameter_rows` (one row per registered name).
 PARAMETER_HEADER = ("table", "for", "fields (default; * = gain: a number or one per joint, per episode in sweeps)")
 
 

@@ -1,4 +1,4 @@
-"""Generic CSV: ``t, q1 .. qn`` in s and rad (m for prismatic joints), exact float round trip."""
+"""Generic CSV: ``t, q1, ..., qn`` in s and rad (m for prismatic joints), exact float round trip."""
 
 from __future__ import annotations
 

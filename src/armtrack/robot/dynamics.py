@@ -917,7 +917,7 @@ def numba_dynamics(robot: Robot, inertials: Inertials | None = None):
     """Pack ``robot`` for the single-state Numba kernels.
 
     See :mod:`armtrack.robot._dynamics_numba` (``rnea_nb``,
-    ``forward_dynamics_nb``, ...).  Returns a :class:`NumbaDynamics`.
+    ``forward_dynamics_nb``, ...).  Returns a :class:`~armtrack.robot._dynamics_numba.NumbaDynamics`.
     """
     from armtrack.robot._dynamics_numba import pack
     return pack(robot, _inert(robot, inertials))

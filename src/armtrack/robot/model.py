@@ -305,7 +305,8 @@ class Robot:
 
         Returns
         -------
-        (*size, n) float
+        ndarray, shape ``(*size, n)``
+            Joint values, rad (m for prismatic joints).
         """
         lim = np.clip(self.qlim, -np.pi, np.pi)
         lo, hi = lim[0] + margin, lim[1] - margin

@@ -58,6 +58,7 @@ def semi_implicit_euler(f, x, dt, k1=None):
     return out
 
 
+#: Integrators by the name ``[plant] integrator`` of a scenario file takes.
 INTEGRATORS = {"rk4": rk4, "euler": euler, "semi_implicit_euler": semi_implicit_euler}
 
 

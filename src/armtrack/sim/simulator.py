@@ -182,7 +182,7 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
     log_every : int
         Log every k-th plant step (decimation); samples at k = 0, k, 2k, ... <= N.
     qd_bound : float
-        |qd| beyond this (rad/s or m/s) counts as divergence.
+        ``|qd|`` beyond this (rad/s or m/s) counts as divergence.
     energy_bound : float, optional
         Mechanical energy beyond this (J) counts as divergence (rigid plants).
     sensor_noise : (sigma_q, sigma_qd), optional
@@ -221,7 +221,7 @@ def simulate(robot, controller, params=None, reference=None, duration: float = 1
     Raises
     ------
     DivergenceError
-        NaN / inf / |qd| > qd_bound / energy > energy_bound; reports t, the
+        NaN / inf / ``|qd| > qd_bound`` / energy > energy_bound; reports t, the
         episode and its state.  Nothing is written.
     InputError
         Bad rates, shapes, names.

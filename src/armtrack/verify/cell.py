@@ -75,6 +75,7 @@ from armtrack.fileio import read_toml
 __all__ = ["Solid", "LinkGeometry", "CheckConfig", "PaintConfig", "Cell", "load_cell", "cell_from_dict",
            "SHAPES"]
 
+#: The ``shape`` names a solid of a cell file may have.
 SHAPES = ("cylinder", "pipe", "box", "sphere", "capsule", "mesh")
 
 #: Largest magnitude of a number without a bound of its own (m, m^3/s, ...): finite but

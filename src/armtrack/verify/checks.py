@@ -1,7 +1,6 @@
 """Per-sample verification of a joint trajectory: a status bitmask and margins.
 
-Status bits (``Status``, one ``uint32`` per sample; 0 means the sample is fine)
-------------------------------------------------------------------------------
+Status bits (:class:`Status`, one ``uint32`` per sample; 0 means the sample is fine):
 
 =====  ================  =========================================================
 bit    name              set when
@@ -59,7 +58,9 @@ class Status(enum.IntFlag):
     SELF_NEAR_MISS = 2048
 
 
+#: The warning bits (near misses): reported, but the trajectory stays feasible.
 WARNINGS = int(Status.NEAR_MISS | Status.SELF_NEAR_MISS)
+#: The violation bits (every bit but the warnings): any of them makes a sample infeasible.
 VIOLATIONS = int(sum(int(s) for s in Status)) & ~WARNINGS
 
 

@@ -16,18 +16,20 @@ reading that can be simulated is: **reference eq. 22, start at (1, 1)**
 phrase comes from).  Both other readings are checked and reported.
 
 Cases (paper task):
-1. ``ct_exact``      eq. 15 computed torque, exact model, Kp = Kd = 30 (eq. 23);
-2. ``ct_wrong``      the same with the controller's model scaled by 0.8
-                     (every P_i x 0.8: the 20 % *under*-estimate; 1.2 is a
-                     supplementary row);
-3. ``rbf_wrong``     RBF compensation (rbf_task_space with the wrong model as
-                     nominal part), K = Kd = 30 and Lam = Kd^-1 Kp = 1 so that
-                     ``K r = Kd ed + Kp e`` is eq. 23's PD action, Ks = 0.5;
-   ``sl_fixed_wrong`` the same law with adaptation off (ablation: what the
-                     network adds);
-   (The textbook gains Lam = 15, K = 30 on the paper task diverge: with the
-   1 m initial error, K r = 450 N swings the arm through joint speeds above
-   1000 rad/s within 20 ms, at 1 kHz and at 200 Hz alike, so that row is not run.)
+
+1. ``ct_exact``: eq. 15 computed torque, exact model, Kp = Kd = 30 (eq. 23);
+2. ``ct_wrong``: the same with the controller's model scaled by 0.8
+   (every P_i x 0.8: the 20 % *under*-estimate; 1.2 is a supplementary row);
+3. ``rbf_wrong``: RBF compensation (rbf_task_space with the wrong model as
+   nominal part), K = Kd = 30 and Lam = Kd^-1 Kp = 1 so that
+   ``K r = Kd ed + Kp e`` is eq. 23's PD action, Ks = 0.5;
+   ``sl_fixed_wrong``: the same law with adaptation off (ablation: what the
+   network adds).
+
+(The textbook gains Lam = 15, K = 30 on the paper task diverge: with the
+1 m initial error, K r = 450 N swings the arm through joint speeds above
+1000 rad/s within 20 ms, at 1 kHz and at 200 Hz alike, so that row is not run.)
+
 Textbook case ``textbook_rbf``: x_d = 1 + 0.2 cos pi t, y_d = 1 + 0.2 sin pi t,
 start (1, 1), Lam = 15, K = 30, Ks = 0.5, no model, 7 nodes, centres
 0.25:0.25:1.75 / -1.5:0.5:1.5, b = 10, weights from 0.
