@@ -196,7 +196,8 @@ def test_a_filter_that_loses_the_target_restarts_its_track(robot, rig, monkeypat
             return dc.replace(e, mean=mean)
         return e
     monkeypatch.setattr(BootstrapPF, "estimate", staticmethod(flaky))
-    tr = run_vision(setup, TrackerSpec("s", "sir", max_misses=0, options=dict(n_particles=200)), pf, *_rngs(2, 0))
+    tr = run_vision(setup, TrackerSpec("s", "sir", gate=False, max_misses=0, options=dict(n_particles=200)), pf,
+                    *_rngs(2, 0))
     (k_lost,) = np.flatnonzero(tr.lost[:, 0])
     assert not tr.lost[:, 1].any()
     assert not tr.started[k_lost, 0] and tr.started[k_lost - 1, 0]
@@ -237,3 +238,25 @@ def test_a_track_the_measurements_keep_contradicting_is_deleted_and_restarted(ro
                                                                            * rig.frame_rate) >= 45))[0]
     assert 0 <= k_del - d_first <= 2                    # the third contradicting frame
     assert not err[0][1].lost.any()
+
+
+def test_validation_gate_keeps_wrong_stereo_matches_out_of_a_gaussian_filter(robot, rig):
+    """The UKF has no outlier model: under 5 % wrong stereo matches its validation gate (frames outside the
+    chi-square(3) 0.999 gate are not used) must remove most of the damage, and cost nothing without outliers."""
+    target = CosineTarget()
+    setup0 = TrackingSetup(robot, rig, Imperfections(sigma_px=0.5, latency_frames=2), 4.0,
+                           initial_configuration(robot, (0.55, -0.25, 0.3)))
+    pf = np.stack([target_truth(target, setup0.frame_times)[0]] * 6, 1)
+    rmse = {}
+    for cond, imp in (("clean", Imperfections(sigma_px=0.5, latency_frames=2)),
+                      ("outliers", Imperfections(sigma_px=0.5, latency_frames=2, p_mismatch=0.05,
+                                                 mismatch_px=(4.0, 12.0)))):
+        setup = TrackingSetup(robot, rig, imp, 4.0, setup0.q0)
+        for gate in (False, True):
+            tr = run_vision(setup, TrackerSpec("u", "ukf", motion="ca", q=0.003, gate=gate, max_misses=0), pf,
+                            *_rngs(6, 0))
+            k = np.round(np.nan_to_num(tr.t_capture) * rig.frame_rate).astype(int)
+            e = np.linalg.norm(tr.p_est - pf[k], axis=-1)[tr.t >= 1.0]
+            rmse[cond, gate] = float(np.sqrt(np.nanmean(e ** 2)))
+    assert rmse["outliers", True] < 0.6 * rmse["outliers", False], rmse
+    assert abs(rmse["clean", True] - rmse["clean", False]) < 0.05 * rmse["clean", False], rmse

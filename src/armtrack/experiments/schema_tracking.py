@@ -115,6 +115,7 @@ def parse_tracking(V: Checker, d: dict, robot) -> dict:
            "blend": V.boolean(E("blend"), "estimator.blend"),
            "initiation": V.choice(E("initiation"), "estimator.initiation", ("two_point", "single")),
            "max_coast_s": V.num(E("max_coast_s"), "estimator.max_coast_s", lo=0, lo_open=True),
+           "gate": V.boolean(E("gate"), "estimator.gate"),
            "max_misses": V.num(E("max_misses"), "estimator.max_misses", lo=0, hi=1000, integer=True),
            "predict": V.boolean(E("predict"), "estimator.predict"),
            "extra_delay_s": V.num(E("extra_delay_s"), "estimator.extra_delay_s", lo=0, hi=10.0),
@@ -147,7 +148,7 @@ def tracker_spec(es: EstimatorSpec):
     from armtrack.experiments.tracking_spec import TrackerSpec
     return TrackerSpec(name=es.type, estimator=es.type, motion=es.motion, q=es.q, tau=es.tau,
                        feedforward=es.feedforward, blend=es.blend, initiation=es.initiation,
-                       max_coast_s=es.max_coast_s, max_misses=es.max_misses, predict=es.predict,
+                       max_coast_s=es.max_coast_s, gate=es.gate, max_misses=es.max_misses, predict=es.predict,
                        extra_delay_s=es.extra_delay_s, robust=es.robust, options=thaw(es.options))
 
 

@@ -231,6 +231,8 @@ class EstimatorSpec:
                          doc="gated two-point track start, or from the first point")
     max_coast_s: float = _f(0.5, type="number > 0", unit="s",
                             doc="no measurement for longer: hold the command, restart the track on reappearance")
+    gate: bool = _f(True, type="bool",
+                    doc="Gaussian-likelihood filters skip a frame outside the chi-square(3) 0.999 validation gate")
     max_misses: int = _f(3, type="integer", valid="[0, 1000]",
                          doc="delete and restart a track after this many gate misses in a row (0: never)")
     predict: bool = _f(True, type="bool", doc="compensate the latency by prediction")

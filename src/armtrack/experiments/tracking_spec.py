@@ -76,6 +76,13 @@ class TrackerSpec:
         Track management: after this long without a measurement the
         command stops extrapolating (it holds where it was heading), and a
         reappearing target starts a new track (``inf``: coast for ever).
+    gate : bool
+        Validation gating of Gaussian-likelihood filters (the Kalman family,
+        and particle filters with ``robust="gaussian"``): a frame whose
+        triangulated point falls outside the gate is not used for the update.
+        Robust likelihoods (outlier mixture, Student-t) see every frame.
+        A track whose measurements are gated out frame after frame is ended
+        by ``max_misses`` (with ``max_misses = 0`` it would coast for ever).
     max_misses : int
         Track management (filters): a track whose last ``max_misses``
         measured frames all fall outside its validation gate (the one-frame
@@ -111,6 +118,7 @@ class TrackerSpec:
     blend: bool = True
     initiation: str = "two_point"
     max_coast_s: float = 0.5
+    gate: bool = True
     max_misses: int = 3
     predict: bool = True
     extra_delay_s: float = 0.0

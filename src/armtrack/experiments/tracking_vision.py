@@ -333,11 +333,13 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
     loglik = np.full((K, B), np.nan)
     track_lost = np.zeros((K, B), bool)
     misses = np.zeros(B, int)            # gate misses in a row of each track (frames with a measurement)
+    gating = spec.gate and (kind in ("ukf", "ekf", "kf", "imm") or spec.robust == "gaussian")
     prev = None
     for k in range(K):
         t0 = time.perf_counter()
         zk = z[k]
         ok = np.all(np.isfinite(zk), axis=-1)
+        used = ok.copy()                 # frames the track uses (ok minus gated-out ones)
         tri = np.full((B, 3), np.nan)
         if ok.any():
             tri[ok] = triangulate(rig, zk[ok, :2], zk[ok, 2:], "optimal")
@@ -385,6 +387,13 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
                 loglik[k], d2 = _predictive_loglik(mot, *prev, tri, ok & st, rig, sigma_px, d2=True)
                 seen = ok & st & np.isfinite(d2)
                 misses[seen] = np.where(d2[seen] > INIT_GATE, misses[seen] + 1, 0)
+                if gating:
+                    # validation gate of a Gaussian-likelihood filter: a frame outside it is not used (the
+                    # Gaussian counterpart of the particle filters' outlier mixture)
+                    rej = seen & (d2 > INIT_GATE)
+                    if rej.any():
+                        zk = np.where(rej[:, None], np.nan, zk)
+                        used = used & ~rej
                 if spec.max_misses:
                     gone = seen & (misses >= spec.max_misses)
                     if gone.any():
@@ -430,7 +439,7 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
                 P = est.cov[:, :3, :3]
             else:
                 x, P = x_hold, c_hold
-        last[ok & st] = tc
+        last[used & st] = tc
         started[k] = st
         out["z_tri"][k] = tri
         if st.any():
