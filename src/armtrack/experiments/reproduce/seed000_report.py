@@ -91,10 +91,17 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
         f"frames, no outliers. Triangulation depth noise is about 2 mm (lateral 0.14 mm) at 0.5 px.",
         "Estimators in pixel space (StereoPixelLikelihood, Gaussian): GSPF with G = "
         f"{S['gspf']['n_components']} components x M = {S['gspf']['n_samples']} samples (eqs. 19-28, Kotecha-Djuric "
-        f"GSPF-I), SIR with N = {S['sir']['n_particles']} particles, UKF; each "
-        "initialised at the first triangulated point with its first-order covariance and 0.15 m/s velocity std. "
-        "Each filter's motion model (CV, CA or Singer) and noise level are chosen by the predictive likelihood of "
-        "held-out episodes (below); the session-6 tracker (CV, q = 0.02 m^2/s^3) is kept as an ablation.",
+        f"GSPF-I), SIR with N = {S['sir']['n_particles']} particles, UKF, and an IMM (Blom & Bar-Shalom) of a CV "
+        f"mode (q = {S['imm']['q_cv']:g} m^2/s^3) and a CA mode, {S['imm']['p_switch'] * 100:g}% switching per frame, "
+        "EKF-matched. Each filter's motion model (CV, CA or Singer; the IMM's CA density) and noise level are chosen "
+        "by the predictive likelihood of held-out episodes (below); the session-6 tracker (CV, q = 0.02 m^2/s^3) is "
+        "kept as an ablation.",
+        "Track management, the same for every filter: a track starts from two consecutive triangulated points that "
+        "agree (chi-square(3) gate at 0.999, then two-point differencing); a Gaussian-likelihood filter does not use "
+        "a frame outside the same gate on its one-frame prediction (the particle filters' outlier mixture, where the "
+        "condition has one, sees every frame); a track whose last 3 measured frames all fall outside the gate, or "
+        "whose estimate turns non-finite, is deleted, counted and started again; after 0.5 s without a measurement "
+        "the command holds and a reappearing target starts a new track.",
         "Latency compensation: the filter's full state [p, v, a] at the capture time is propagated by its own "
         "motion model over the latency to the delivery time t_k; the IK of that prediction and the joint rates "
         "q' = J^+ [v; 0], q'' = J^+ ([a; 0] - J' q') give a second-order polynomial per frame, and the reference "
