@@ -260,3 +260,27 @@ def test_validation_gate_keeps_wrong_stereo_matches_out_of_a_gaussian_filter(rob
             rmse[cond, gate] = float(np.sqrt(np.nanmean(e ** 2)))
     assert rmse["outliers", True] < 0.6 * rmse["outliers", False], rmse
     assert abs(rmse["clean", True] - rmse["clean", False]) < 0.05 * rmse["clean", False], rmse
+
+
+def test_imm_scenario_options_are_validated_with_the_file_path():
+    import copy
+    from pathlib import Path
+
+    from armtrack.errors import InputError
+    from armtrack.experiments.schema import load_scenario_dict, validate_scenario
+    base = load_scenario_dict(Path(__file__).resolve().parents[2] / "scenarios" / "aubo_i5_figure8_target.toml")
+    base["estimator"] = {"type": "imm", "motion": "ca", "q": 0.01, "options": {"q_cv": 0.005, "p_switch": 0.05}}
+    ok = validate_scenario(copy.deepcopy(base))
+    assert ok["estimator"]["options"] == {"q_cv": 0.005, "p_switch": 0.05}
+    for opts, where, msg in [({"p_switch": 0.0}, "estimator.options", "p_switch"),
+                             ({"q_cv": -1.0}, "estimator.options.q_cv", ">= 0"),
+                             ({"p_switch": 2.0}, "estimator.options.p_switch", "<= 1")]:
+        d = copy.deepcopy(base)
+        d["estimator"]["options"] = opts
+        with pytest.raises(InputError, match=msg) as e:
+            validate_scenario(d)
+        assert e.value.path == where, (opts, e.value.path)
+    d = copy.deepcopy(base)
+    d["estimator"] = {"type": "gspf", "options": {"q_cv": 0.005}}
+    with pytest.raises(InputError, match="q_cv"):
+        validate_scenario(d)

@@ -113,6 +113,9 @@ def parameter_rows() -> list[tuple]:
     for name in names("estimator"):
         opts = estimator_options(name)
         defaults = {f.name: f.default for f in dataclasses.fields(ESTIMATORS[name].Params)} if opts else {}
+        if name == "imm":
+            from armtrack.experiments.tracking_vision import IMM_OPTIONS
+            defaults.update(IMM_OPTIONS)
         valid = {"resampler": f" ({', '.join(names('resampler'))})"}
         rows.append(("estimator.options", name, _fields_text(
             [f"{k} = {fmt(defaults[k])}{valid.get(k, '')}" for k in opts])))

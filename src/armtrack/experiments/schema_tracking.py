@@ -43,7 +43,12 @@ ESTIMATOR_OPTIONS = {
     "n_samples": ("integer", 2),         # a covariance needs at least two
     "ess_threshold": ("fraction", 0),
     "resampler": ("resampler", None),
+    "q_cv": ("number", 0.0),             # imm: the CV mode's density (m^2/s^3)
+    "p_switch": ("fraction", 0),         # imm: switching probability per frame
 }
+
+#: Options a family's tracker takes beyond its Params fields.
+FAMILY_OPTIONS = {"imm": ("q_cv", "p_switch")}
 
 
 def estimator_options(kind: str) -> tuple:
@@ -53,7 +58,7 @@ def estimator_options(kind: str) -> tuple:
     from armtrack.estimation import ESTIMATORS
     if kind not in ESTIMATORS:
         return ()
-    fields = {f.name for f in dataclasses.fields(ESTIMATORS[kind].Params)}
+    fields = {f.name for f in dataclasses.fields(ESTIMATORS[kind].Params)} | set(FAMILY_OPTIONS.get(kind, ()))
     return tuple(k for k in ESTIMATOR_OPTIONS if k in fields)
 
 
@@ -128,6 +133,8 @@ def parse_tracking(V: Checker, d: dict, robot) -> dict:
             options[k] = V.choice(v, f"estimator.options.{k}", names("resampler"))
         elif kind == "fraction":
             options[k] = V.num(v, f"estimator.options.{k}", lo=0, hi=1)
+        elif kind == "number":
+            options[k] = V.num(v, f"estimator.options.{k}", lo=lo, hi=1_000_000)
         else:
             options[k] = V.num(v, f"estimator.options.{k}", lo=lo, hi=1_000_000, integer=True)
     estimator = EstimatorSpec(**est, options=freeze(options))

@@ -101,6 +101,10 @@ def _build_filter(spec: TrackerSpec, rig, sigma_px):
     return fam, make_params(spec.estimator, mot, lik, **fam_opts), dim
 
 
+#: The IMM tracker's own options (``estimator.options`` of a scenario) and their defaults.
+IMM_OPTIONS = {"q_cv": 0.002, "p_switch": 0.02}
+
+
 def _imm_models(spec: TrackerSpec, rig, mot, opts: dict):
     """The IMM's modes for the tracker: a quiet CV mode and the spec's own 9-state model.
 
@@ -116,10 +120,10 @@ def _imm_models(spec: TrackerSpec, rig, mot, opts: dict):
         raise InputError(f"the IMM tracker pairs a CV mode with a 9-state model: motion must be ca or singer, "
                          f"got {spec.motion!r}", path="estimator.motion")
     opts = dict(opts)
-    q_cv = float(opts.pop("q_cv", 0.002))
-    p = float(opts.pop("p_switch", 0.02))
+    q_cv = float(opts.pop("q_cv", IMM_OPTIONS["q_cv"]))
+    p = float(opts.pop("p_switch", IMM_OPTIONS["p_switch"]))
     if not (0.0 < p < 1.0) or not np.isfinite(q_cv) or q_cv < 0:
-        raise InputError(f"expected 0 < p_switch < 1 and q_cv >= 0, got p_switch={p}, q_cv={q_cv}",
+        raise InputError(f"IMM options: expected 0 < p_switch < 1 and q_cv >= 0, got p_switch={p}, q_cv={q_cv}",
                          path="estimator.options")
     opts["Pi"] = np.array([[1.0 - p, p], [p, 1.0 - p]])
     return (MOTIONS["cv"](rig.dt, q_cv, spec.tau), mot), opts
