@@ -141,7 +141,7 @@ def test_unknown_estimator_lists_valid_names():
         TrackerSpec("x", "kalmanish")
 
 
-def test_imm_tracker_with_two_identical_modes_is_the_ekf_tracker(robot, rig):
+def test_imm_tracker_with_two_identical_modes_is_the_ekf_tracker(robot, rig, monkeypatch):
     """The IMM tracker's machinery (mixing, mode probabilities, combination) is exact when both modes are the
     same model: it must then equal the EKF tracker on the same pixels, step for step (two code paths)."""
     target = CosineTarget()
@@ -156,12 +156,9 @@ def test_imm_tracker_with_two_identical_modes_is_the_ekf_tracker(robot, rig):
     def same_modes(spec, rig_, mot, opts):
         models, o = orig(spec, rig_, mot, opts)
         return (constant_acceleration(rig_.dt, spec.q), models[1]), o
-    TV._imm_models = same_modes
-    try:
-        imm = run_vision(setup, TrackerSpec("i", "imm", motion="ca", q=0.01, options={"p_switch": 0.3}), pf,
-                         *_rngs(2, 0))
-    finally:
-        TV._imm_models = orig
+    monkeypatch.setattr(TV, "_imm_models", same_modes)
+    imm = run_vision(setup, TrackerSpec("i", "imm", motion="ca", q=0.01, options={"p_switch": 0.3}), pf,
+                     *_rngs(2, 0))
     np.testing.assert_allclose(imm.p_est, ekf.p_est, rtol=0, atol=1e-9)
     np.testing.assert_allclose(imm.q_ref, ekf.q_ref, rtol=0, atol=1e-8)
 

@@ -18,7 +18,7 @@ from armtrack.errors import InputError
 from armtrack.estimation import ESTIMATORS, constant_acceleration, constant_velocity, singer
 from armtrack.reference import JointReference
 
-__all__ = ["TOOL_DOWN", "ESTIMATOR_KINDS", "MOTIONS", "MOTION_DIM", "FEEDFORWARD", "TrackerSpec", "TrackingSetup", "VisionTrack",
+__all__ = ["TOOL_DOWN", "ESTIMATOR_KINDS", "GAUSSIAN_ESTIMATORS", "MOTIONS", "MOTION_DIM", "FEEDFORWARD", "TrackerSpec", "TrackingSetup", "VisionTrack",
            "concat_tracks", "subset_track"]
 
 TOOL_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
@@ -28,6 +28,10 @@ TOOL_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
 #: estimation error) and ``"true_kf"`` (a Kalman filter on the triangulated points with the target's true
 #: motion model, :func:`armtrack.experiments.tracking_bounds.true_motion`: the best linear estimator).
 ESTIMATOR_KINDS = (*ESTIMATORS, "raw", "oracle", "true_kf")
+
+#: The Kalman-family estimators: Gaussian pixel likelihood only (no robust model), validation-gated by the
+#: tracker, and told a condition's true noise level rather than given its likelihood.
+GAUSSIAN_ESTIMATORS = ("kf", "ekf", "ukf", "imm")
 
 #: Motion models of the tracking filters (and of the prediction, :func:`predict_state`), as
 #: ``builder(dt, q, tau) -> LinearMotion``.  ``q``: CV, the acceleration white noise's spectral density

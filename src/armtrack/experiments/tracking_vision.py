@@ -17,7 +17,7 @@ import numpy as np
 from armtrack.errors import InputError
 from armtrack.streams import episode_streams
 from armtrack.estimation.kalman import linear_measurement_problem
-from armtrack.experiments.tracking_spec import (MOTION_DIM, MOTIONS, TOOL_DOWN, TrackerSpec, TrackingSetup, VisionTrack,
+from armtrack.experiments.tracking_spec import (GAUSSIAN_ESTIMATORS, MOTION_DIM, MOTIONS, TOOL_DOWN, TrackerSpec, TrackingSetup, VisionTrack,
                                                 concat_tracks)
 from armtrack.robot import kinematics as kin
 from armtrack.robot.ik import ik_lm
@@ -88,7 +88,7 @@ def _build_filter(spec: TrackerSpec, rig, sigma_px):
     from armtrack.sensing import StereoPixelLikelihood
     dim = MOTION_DIM[spec.motion]
     mot = MOTIONS[spec.motion](rig.dt, spec.q, spec.tau)
-    robust = spec.robust if spec.estimator not in ("ukf", "ekf", "kf", "imm") else "gaussian"
+    robust = spec.robust if spec.estimator not in GAUSSIAN_ESTIMATORS else "gaussian"
     lik_opts = {k: spec.options[k] for k in ("nu", "p_outlier") if k in spec.options}
     lik = StereoPixelLikelihood(rig, sigma_px=sigma_px, robust=robust, dim_x=dim, **lik_opts)
     fam = get_estimator(spec.estimator)
@@ -337,7 +337,7 @@ def run_vision(setup: TrackingSetup, spec: TrackerSpec, p_capture, rngs_meas, rn
     loglik = np.full((K, B), np.nan)
     track_lost = np.zeros((K, B), bool)
     misses = np.zeros(B, int)            # gate misses in a row of each track (frames with a measurement)
-    gating = spec.gate and (kind in ("ukf", "ekf", "kf", "imm") or spec.robust == "gaussian")
+    gating = spec.gate and (kind in GAUSSIAN_ESTIMATORS or spec.robust == "gaussian")
     prev = None
     for k in range(K):
         t0 = time.perf_counter()

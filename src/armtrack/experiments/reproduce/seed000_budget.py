@@ -24,6 +24,7 @@ from armtrack.experiments.tracking import (Group, PassThrough, PassThroughParams
                                            simulate_groups, tool_target_error)
 from armtrack.experiments.tracking_budget import BUDGET_PARTS, budget_summary, error_budget
 from armtrack.experiments.tracking_models import MOTION_GRID, QUICK_GRID, select_motion
+from armtrack.experiments.tracking_spec import GAUSSIAN_ESTIMATORS
 
 __all__ = ["choose_models", "budgets", "goals", "CONDITIONS", "run_conditions", "report_models", "report_budget",
            "report_conditions"]
@@ -107,7 +108,7 @@ CONDITIONS = {
 
 
 def _condition_spec(spec: TrackerSpec, cond, sigma_px):
-    if spec.estimator in ("ukf", "ekf", "kf", "imm"):
+    if spec.estimator in GAUSSIAN_ESTIMATORS:
         if cond.get("imp", {}).get("noise") == "student_t":
             nu = cond["imp"]["nu"]
             return replace(spec, sigma_px=sigma_px * float(np.sqrt(nu / (nu - 2.0))))
