@@ -18,12 +18,13 @@ SMALL = {
     "ekf": {},
     "ukf": {},
     "imm": dict(Pi=[[0.95, 0.05], [0.1, 0.9]]),
+    "rbpf": dict(Pi=[[0.95, 0.05], [0.1, 0.9]], n_particles=50),
 }
 
 
 def _motion_for(name, motion):
-    """The IMM takes a tuple of modes: the problem's model and a 100x noisier copy of it."""
-    if name != "imm":
+    """The IMM and the RBPF take a tuple of modes: the problem's model and a 100x noisier copy of it."""
+    if name not in ("imm", "rbpf"):
         return motion
     from armtrack.estimation.motion import LinearMotion
     return (motion, LinearMotion(motion.F, 100 * motion.Q, motion.dt))

@@ -5,7 +5,7 @@ files::
 
     >>> from armtrack.estimation import ESTIMATORS
     >>> sorted(ESTIMATORS)
-    ['auxiliary', 'ekf', 'gspf', 'imm', 'kf', 'lpf', 'regularized', 'sir', 'ukf']
+    ['auxiliary', 'ekf', 'gspf', 'imm', 'kf', 'lpf', 'rbpf', 'regularized', 'sir', 'ukf']
 
 ``get_estimator(name)`` returns the family class (pure ``init`` / ``predict`` /
 ``update`` / ``step`` / ``estimate``), ``make_params(name, motion,
@@ -27,6 +27,7 @@ from .base import (
     weighted_mean_cov,
 )
 from .imm import IMMParams, IMMState, InteractingMultipleModel, imm_loglik, mode_probabilities
+from .rbpf import NoiseClasses, RaoBlackwellPF, RBPFParams, RBPFState, noise_classes, rbpf_mode_probabilities, student_t_scales
 from .kalman import (
     ExtendedKalmanFilter,
     GaussianState,
@@ -103,6 +104,13 @@ __all__ = [
     "InteractingMultipleModel",
     "mode_probabilities",
     "imm_loglik",
+    "RBPFParams",
+    "RBPFState",
+    "RaoBlackwellPF",
+    "NoiseClasses",
+    "noise_classes",
+    "rbpf_mode_probabilities",
+    "student_t_scales",
     "RESAMPLERS",
     "get_resampler",
     "effective_sample_size",

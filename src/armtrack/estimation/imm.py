@@ -150,6 +150,73 @@ def _check_probabilities(name: str, a, shape: tuple[int, ...], what: str) -> np.
     return a
 
 
+def check_gaussian_measurement(meas, d: int, who: str) -> None:
+    """Raise an InputError unless ``meas`` is a Gaussian measurement model on a ``d``-D state.
+
+    ``dim_z``, ``covariance(B, R)`` and either ``h`` and ``jacobian``
+    (linearised update) or a matrix ``H``, as the Kalman filters need.
+    """
+    missing = [n for n in ("dim_z", "covariance") if not hasattr(meas, n)]
+    if not (hasattr(meas, "jacobian") and hasattr(meas, "h")) and not hasattr(meas, "H"):
+        missing.append("h and jacobian (or H)")
+    if missing:
+        raise InputError(
+            f"measurement lacks {', '.join(missing)}: {who} needs a Gaussian measurement model, as the "
+            "Kalman filters do (use a particle filter for a likelihood-only model)"
+        )
+    dx = getattr(meas, "dim_x", None)
+    if dx is not None and dx != d:
+        raise InputError(
+            f"measurement acts on a {dx}-D state but {who}'s common layout (its largest model) is {d}-D"
+        )
+
+
+def embed_models(models, ndim: int = 3, what: str = "the IMM's modes"):
+    """Validate r motion models and embed them in the largest layout by zero padding.
+
+    Shared by the IMM and :class:`~armtrack.estimation.rbpf.RaoBlackwellPF`
+    (module docstring, "Models of different dimensions").
+
+    Returns
+    -------
+    models : tuple of LinearMotion
+    F, Q : ndarray, shape (r, d, d)
+        Zero-padded transition matrices and process-noise covariances (read-only).
+    dims : tuple of int
+        Each model's own dimension.
+    """
+    if hasattr(models, "F") or not isinstance(models, (tuple, list)):
+        raise InputError(
+            f"models must be a tuple of r LinearMotion models ({what}), got "
+            f"{type(models).__name__}: {_BUILD_HINT}"
+        )
+    models = tuple(models)
+    if not models:
+        raise InputError(f"models must hold at least one LinearMotion: {_BUILD_HINT}")
+    for j, mdl in enumerate(models):
+        if not (hasattr(mdl, "F") and hasattr(mdl, "Q") and hasattr(mdl, "dim")):
+            raise InputError(f"models[{j}] must be a LinearMotion (with F, Q and dim), got {type(mdl).__name__}")
+    if not isinstance(ndim, (int, np.integer)) or isinstance(ndim, bool) or ndim < 1:
+        raise InputError(f"ndim must be a positive integer (spatial dimension), got {ndim!r}")
+    ndim = int(ndim)
+    dims = tuple(int(m.dim) for m in models)
+    for j, dj in enumerate(dims):
+        if dj % ndim:
+            raise InputError(
+                f"models[{j}] has dimension {dj}, not a multiple of ndim = {ndim}: the filter needs "
+                f"derivative-blocked layouts, position first (d = {ndim} k)"
+            )
+    r, d = len(models), max(dims)
+    F = np.zeros((r, d, d))
+    Q = np.zeros((r, d, d))
+    for j, mdl in enumerate(models):
+        F[j, : dims[j], : dims[j]] = mdl.F
+        Q[j, : dims[j], : dims[j]] = 0.5 * (mdl.Q + mdl.Q.T)
+    F.setflags(write=False)
+    Q.setflags(write=False)
+    return models, F, Q, dims
+
+
 @dataclass(frozen=True, eq=False)
 class IMMParams:
     """Parameters of the IMM.
@@ -199,34 +266,8 @@ class IMMParams:
     dims: tuple = field(init=False, repr=False)
 
     def __post_init__(self):
-        models = self.models
-        if hasattr(models, "F") or not isinstance(models, (tuple, list)):
-            raise InputError(
-                f"models must be a tuple of r LinearMotion models (the IMM's modes), got "
-                f"{type(models).__name__}: {_BUILD_HINT}"
-            )
-        models = tuple(models)
-        if not models:
-            raise InputError(f"models must hold at least one LinearMotion: {_BUILD_HINT}")
-        for j, mdl in enumerate(models):
-            if not (hasattr(mdl, "F") and hasattr(mdl, "Q") and hasattr(mdl, "dim")):
-                raise InputError(f"models[{j}] must be a LinearMotion (with F, Q and dim), got {type(mdl).__name__}")
-        if not isinstance(self.ndim, (int, np.integer)) or isinstance(self.ndim, bool) or self.ndim < 1:
-            raise InputError(f"ndim must be a positive integer (spatial dimension), got {self.ndim!r}")
-        ndim = int(self.ndim)
-        dims = tuple(int(m.dim) for m in models)
-        for j, dj in enumerate(dims):
-            if dj % ndim:
-                raise InputError(
-                    f"models[{j}] has dimension {dj}, not a multiple of ndim = {ndim}: the IMM needs "
-                    f"derivative-blocked layouts, position first (d = {ndim} k)"
-                )
-        r, d = len(models), max(dims)
-        F = np.zeros((r, d, d))
-        Q = np.zeros((r, d, d))
-        for j, mdl in enumerate(models):
-            F[j, : dims[j], : dims[j]] = mdl.F
-            Q[j, : dims[j], : dims[j]] = 0.5 * (mdl.Q + mdl.Q.T)
+        models, F, Q, dims = embed_models(self.models, self.ndim)
+        ndim, r, d = int(self.ndim), len(models), F.shape[-1]
         if self.Pi is None:
             raise InputError(f"Pi is required: the ({r}, {r}) Markov transition matrix of the modes; {_BUILD_HINT}")
         Pi = _check_probabilities("Pi", self.Pi, (r, r), "one row and column per model")
@@ -238,23 +279,7 @@ class IMMParams:
         floor = float(self.prob_floor)
         if not (np.isfinite(floor) and 0.0 < floor < 1.0 / r):
             raise InputError(f"prob_floor must lie in (0, 1/r) = (0, {1.0 / r:g}), got {self.prob_floor!r}")
-        meas = self.measurement
-        needs = ("dim_z", "covariance")
-        missing = [n for n in needs if not hasattr(meas, n)]
-        if not (hasattr(meas, "jacobian") and hasattr(meas, "h")) and not hasattr(meas, "H"):
-            missing.append("h and jacobian (or H)")
-        if missing:
-            raise InputError(
-                f"measurement lacks {', '.join(missing)}: the IMM needs a Gaussian measurement model, as the "
-                "Kalman filters do (use a particle filter for a likelihood-only model)"
-            )
-        dx = getattr(meas, "dim_x", None)
-        if dx is not None and dx != d:
-            raise InputError(
-                f"measurement acts on a {dx}-D state but the IMM's common layout (its largest model) is {d}-D"
-            )
-        for a in (F, Q):
-            a.setflags(write=False)
+        check_gaussian_measurement(self.measurement, d, "the IMM")
         object.__setattr__(self, "models", models)
         object.__setattr__(self, "Pi", Pi)
         object.__setattr__(self, "mu0", mu0)

@@ -12,6 +12,7 @@ from .imm import InteractingMultipleModel
 from .kalman import ExtendedKalmanFilter, KalmanFilter, UnscentedKalmanFilter
 from .particle import AuxiliaryPF, BootstrapPF, GaussianSumPF, RegularizedPF
 from .proposal import LinearizedProposalPF
+from .rbpf import RaoBlackwellPF
 
 __all__ = ["ESTIMATORS", "get_estimator", "make_params"]
 
@@ -26,6 +27,7 @@ ESTIMATORS = {
     "ekf": ExtendedKalmanFilter,
     "ukf": UnscentedKalmanFilter,
     "imm": InteractingMultipleModel,
+    "rbpf": RaoBlackwellPF,
 }
 
 

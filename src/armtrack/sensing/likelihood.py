@@ -166,6 +166,16 @@ class StereoPixelLikelihood:
     def _areas(self):
         return (self.rig.left.image_area, self.rig.right.image_area)
 
+    # ------------------------------------------------------------ noise structure (Rao-Blackwellised PF)
+    @property
+    def noise_blocks(self) -> tuple:
+        """Rows of ``z`` whose noise class is shared: one block per camera, ``((0, 1), (2, 3))``."""
+        return ((0, 1), (2, 3))
+
+    def outlier_logpdf(self) -> tuple:
+        """Log-density of an outlier in each block (uniform over that camera's image), 1/px^2."""
+        return tuple(-float(np.log(a)) for a in self._areas())
+
     # ------------------------------------------------------------ protocol
     def log_peak(self, batch: int, R=None) -> np.ndarray:
         """Log-likelihood at zero residual, shape (B,) (an upper bound of it)."""
