@@ -51,7 +51,7 @@ def test_budget_bounds_and_conditions(quick_runs):
     doc = json.loads((d / "results.json").read_text())
     bud = doc["budget"]
     keys = {m["key"] for m in doc["methods"]}
-    assert {"oracle", "true_kf", "gspf", "sir", "ukf", "imm", "ilc"} <= keys <= set(bud)
+    assert {"oracle", "true_kf", "gspf", "sir", "ukf", "imm", "rbpf", "ilc"} <= keys <= set(bud)
     for k, b in bud.items():
         parts = [b[p]["rmse_m"] for p in ("estimate", "prediction", "reference", "servo")]
         # Minkowski: the RMSE of a sum of parts is at most the sum of their RMSEs (per episode, then averaged)
@@ -62,13 +62,13 @@ def test_budget_bounds_and_conditions(quick_runs):
     assert bud["oracle"]["estimate"]["rmse_m"] == 0.0
     assert by["oracle"]["rmse_m"] < 0.5e-3
     # the true-model KF beats every tracker that must learn the motion from the pixels
-    for k in ("gspf", "sir", "ukf", "imm"):
+    for k in ("gspf", "sir", "ukf", "imm", "rbpf"):
         assert by["true_kf"]["rmse_m"] < by[k]["rmse_m"], k
-    assert set(doc["model_choice"]["chosen"]) == {"gspf", "sir", "ukf", "imm"}
+    assert set(doc["model_choice"]["chosen"]) == {"gspf", "sir", "ukf", "imm", "rbpf"}
     cond = doc["conditions"]
     assert set(cond) == {"nominal", "outliers", "occlusion", "drops", "manoeuvre", "student_t"}
     for c in cond.values():
-        assert {"gspf", "sir", "ukf", "imm"} <= set(c)
+        assert {"gspf", "sir", "ukf", "imm", "rbpf"} <= set(c)
     for k, g in doc["goals"].items():
         assert set(g["meets"]) == {"control_share <= 1.3", "rmse <= 2.5 mm",
                                    "settled < 5 mm within 3 s in >= 95% of seeds"}

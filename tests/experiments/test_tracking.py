@@ -163,6 +163,29 @@ def test_imm_tracker_with_two_identical_modes_is_the_ekf_tracker(robot, rig, mon
     np.testing.assert_allclose(imm.q_ref, ekf.q_ref, rtol=0, atol=1e-8)
 
 
+def test_rbpf_tracker_with_two_identical_modes_is_the_ekf_tracker(robot, rig, monkeypatch):
+    """Gaussian noise and two copies of one model: every particle carries the same Kalman filter, so the
+    Rao-Blackwellised PF tracker must equal the EKF tracker (same gate, same pixels), whatever its draws."""
+    target = CosineTarget()
+    imp = Imperfections(sigma_px=0.5, latency_frames=2, p_drop=0.2)
+    setup = TrackingSetup(robot, rig, imp, 1.0, initial_configuration(robot, (0.55, -0.25, 0.3)))
+    pf = np.stack([target_truth(target, setup.frame_times)[0]] * 2, 1)
+    from armtrack.estimation import constant_acceleration
+    from armtrack.experiments import tracking_vision as TV
+    ekf = run_vision(setup, TrackerSpec("e", "ekf", motion="ca", q=0.01), pf, *_rngs(2, 0))
+    orig = TV._imm_models
+
+    def same_modes(spec, rig_, mot, opts):
+        models, o = orig(spec, rig_, mot, opts)
+        return (constant_acceleration(rig_.dt, spec.q), models[1]), o
+    monkeypatch.setattr(TV, "_imm_models", same_modes)
+    rb = run_vision(setup, TrackerSpec("r", "rbpf", motion="ca", q=0.01, options={"p_switch": 0.3,
+                                                                                   "n_particles": 8}), pf,
+                    *_rngs(2, 0))
+    np.testing.assert_allclose(rb.p_est, ekf.p_est, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rb.q_ref, ekf.q_ref, rtol=0, atol=1e-8)
+
+
 def test_imm_tracker_options_are_checked(robot, rig):
     from armtrack.errors import InputError
     from armtrack.experiments.tracking_vision import check_tracker
@@ -170,6 +193,10 @@ def test_imm_tracker_options_are_checked(robot, rig):
         check_tracker(TrackerSpec("i", "imm", motion="cv"), rig, 0.5)
     with pytest.raises(InputError, match="p_switch"):
         check_tracker(TrackerSpec("i", "imm", motion="ca", options={"p_switch": 1.5}), rig, 0.5)
+    with pytest.raises(InputError, match="RBPF tracker pairs a CV mode"):
+        check_tracker(TrackerSpec("r", "rbpf", motion="cv"), rig, 0.5)
+    with pytest.raises(InputError, match="valid options"):
+        check_tracker(TrackerSpec("r", "rbpf", motion="ca", options={"n_components": 3}), rig, 0.5)
 
 
 def test_a_filter_that_loses_the_target_restarts_its_track(robot, rig, monkeypatch):

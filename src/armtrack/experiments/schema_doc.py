@@ -113,7 +113,7 @@ def parameter_rows() -> list[tuple]:
     for name in names("estimator"):
         opts = estimator_options(name)
         defaults = {f.name: f.default for f in dataclasses.fields(ESTIMATORS[name].Params)} if opts else {}
-        if name == "imm":
+        if name in ("imm", "rbpf"):
             from armtrack.experiments.tracking_vision import IMM_OPTIONS
             defaults.update(IMM_OPTIONS)
         valid = {"resampler": f" ({', '.join(names('resampler'))})"}

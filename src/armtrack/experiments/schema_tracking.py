@@ -43,12 +43,13 @@ ESTIMATOR_OPTIONS = {
     "n_samples": ("integer", 2),         # a covariance needs at least two
     "ess_threshold": ("fraction", 0),
     "resampler": ("resampler", None),
-    "q_cv": ("number", 0.0),             # imm: the CV mode's density (m^2/s^3)
-    "p_switch": ("fraction", 0),         # imm: switching probability per frame
+    "q_cv": ("number", 0.0),             # imm, rbpf: the CV mode's density (m^2/s^3)
+    "p_switch": ("fraction", 0),         # imm, rbpf: switching probability per frame
+    "scale_classes": ("integer", 1),     # rbpf: classes of the Student-t scale mixture per camera
 }
 
 #: Options a family's tracker takes beyond its Params fields.
-FAMILY_OPTIONS = {"imm": ("q_cv", "p_switch")}
+FAMILY_OPTIONS = {"imm": ("q_cv", "p_switch"), "rbpf": ("q_cv", "p_switch")}
 
 
 def estimator_options(kind: str) -> tuple:

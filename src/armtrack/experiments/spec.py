@@ -219,7 +219,8 @@ class EstimatorSpec:
 
     type: str = _f("gspf", type="string", valid="estimator",
                    doc="raw: triangulation, no filter; kf (linear) cannot use stereo pixels: ekf or ukf; "
-                       "imm: a CV mode (q = 0.002) and the motion model (ca or singer), 2 % switching per frame")
+                       "imm: a CV mode (q = 0.002) and the motion model (ca or singer), 2 % switching per frame; "
+                       "rbpf: the same modes, a Kalman filter per particle, the noise model of estimator.robust")
     motion: str = _f("cv", type="string", valid="motion")
     q: float = _f(0.02, type="number >= 0", unit="m^2/s^3 (cv), m^2/s^5 (ca), m^2/s^4 (singer)",
                   doc="motion-model noise density (singer: the acceleration variance)")

@@ -96,17 +96,21 @@ def _build_filter(spec: TrackerSpec, rig, sigma_px):
     if problem:
         raise InputError(problem, path="estimator")
     fam_opts = {k: v for k, v in spec.options.items() if k not in ("nu", "p_outlier", "model")}
-    if spec.estimator == "imm":
+    if spec.estimator in MODE_ESTIMATORS:
         mot, fam_opts = _imm_models(spec, rig, mot, fam_opts)
     return fam, make_params(spec.estimator, mot, lik, **fam_opts), dim
 
 
-#: The IMM tracker's own options (``estimator.options`` of a scenario) and their defaults.
+#: The IMM tracker's own options (``estimator.options`` of a scenario) and their defaults; the
+#: Rao-Blackwellised PF takes the same modes.
 IMM_OPTIONS = {"q_cv": 0.002, "p_switch": 0.02}
+
+#: Estimators whose tracker pairs a CV mode with the spec's 9-state model (:func:`_imm_models`).
+MODE_ESTIMATORS = ("imm", "rbpf")
 
 
 def _imm_models(spec: TrackerSpec, rig, mot, opts: dict):
-    """The IMM's modes for the tracker: a quiet CV mode and the spec's own 9-state model.
+    """The modes of the IMM (and RBPF) tracker: a quiet CV mode and the spec's own 9-state model.
 
     ``options``: ``q_cv`` (the CV mode's density, m^2/s^3, default 0.002, the
     particle filters' held-out choice), ``p_switch`` (per-frame switching
@@ -117,13 +121,13 @@ def _imm_models(spec: TrackerSpec, rig, mot, opts: dict):
     exact mixture prediction (the CV mode contributes no acceleration).
     """
     if MOTION_DIM[spec.motion] != 9:
-        raise InputError(f"the IMM tracker pairs a CV mode with a 9-state model: motion must be ca or singer, "
-                         f"got {spec.motion!r}", path="estimator.motion")
+        raise InputError(f"the {spec.estimator.upper()} tracker pairs a CV mode with a 9-state model: motion must be "
+                         f"ca or singer, got {spec.motion!r}", path="estimator.motion")
     opts = dict(opts)
     q_cv = float(opts.pop("q_cv", IMM_OPTIONS["q_cv"]))
     p = float(opts.pop("p_switch", IMM_OPTIONS["p_switch"]))
     if not (0.0 < p < 1.0) or not np.isfinite(q_cv) or q_cv < 0:
-        raise InputError(f"IMM options: expected 0 < p_switch < 1 and q_cv >= 0, got p_switch={p}, q_cv={q_cv}",
+        raise InputError(f"{spec.estimator.upper()} options: expected 0 < p_switch < 1 and q_cv >= 0, got p_switch={p}, q_cv={q_cv}",
                          path="estimator.options")
     opts["Pi"] = np.array([[1.0 - p, p], [p, 1.0 - p]])
     return (MOTIONS["cv"](rig.dt, q_cv, spec.tau), mot), opts

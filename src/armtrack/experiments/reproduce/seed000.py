@@ -78,6 +78,9 @@ SETTINGS = {
     # IMM: a quiet CV mode (the particle filters' held-out choice) and a CA mode whose q is chosen by held-out
     # likelihood; symmetric switching, 2 % per frame (a manoeuvre lasting ~1.7 s at 30 fps)
     "imm": {"q_cv": 0.002, "p_switch": 0.02},
+    # Rao-Blackwellised PF: the IMM's two modes, particles over the mode and noise-class sequences, a Kalman
+    # filter per particle (N = 100: the particles carry discrete sequences only)
+    "rbpf": {"n_particles": 100, "q_cv": 0.002, "p_switch": 0.02},
     "servo": {"omega_rad_s": 20.0, "law": "M(q)(3w^2 e + 3w e' + w^3 int e) + C qd + g, nominal model, "
               "|int e| <= 0.02 rad s"},
     "ilc": {"trials": 8, "gamma_p": "max(0.3, 0.8^k) at trial k", "q_cutoff_hz": 2.0, "period_s": 0.01,
@@ -105,6 +108,8 @@ def _specs(S, chosen=None, target=None):
         "sir": TrackerSpec("SIR + prediction", "sir", q=q, options=dict(S["sir"])),
         "ukf": TrackerSpec("UKF + prediction", "ukf", q=q),
         "imm": TrackerSpec("IMM (CV + CA) + prediction", "imm", motion="ca", q=0.03, options=dict(S["imm"])),
+        "rbpf": TrackerSpec("RBPF (CV + CA modes) + prediction", "rbpf", motion="ca", q=0.03,
+                            options=dict(S["rbpf"])),
     }
     if chosen:
         sp = {k: replace(v, motion=chosen[k].motion, q=chosen[k].q, tau=chosen[k].tau) for k, v in sp.items()}
@@ -303,7 +308,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         gm, ge = episode_rngs(seeds)
         tracks[k] = run_vision(setup, sp, pc, gm, ge, truth=x_cap)
     timing = {}
-    for i, k in enumerate(("gspf", "sir", "ukf", "imm", "raw")):
+    for i, k in enumerate(("gspf", "sir", "ukf", "imm", "rbpf", "raw")):
         prog(0.3 + 0.02 * i, 1, f"timing (B = 1): {specs[k].name}")
         timing[k] = _timing(setup, specs[k], pc, seeds, S["timing_seeds"])
 
@@ -313,6 +318,8 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         ("sir", "PF tracker: SIR + prediction", "sir", "ct", True),
         ("ukf", "UKF tracker + prediction", "ukf", "ct", True),
         ("imm", "IMM tracker (CV + CA modes, EKF-matched) + prediction", "imm", "ct", True),
+        ("rbpf", "PF tracker: Rao-Blackwellised PF (CV + CA modes, Kalman per particle) + prediction", "rbpf", "ct",
+         True),
         ("jac", "[9] joint-angle compensation", "raw", "jac", True),
         ("arc", "[10] adaptive robust control", "raw", "arc", True),
         ("adrc", "[11] ADRC", "raw", "adrc", True),
@@ -350,7 +357,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     ilc_s = time.perf_counter() - t0
 
     # ---- metrics --------------------------------------------------------------------------------
-    est_kind = {"gspf": "gspf", "sir": "sir", "ukf": "ukf", "imm": "imm", "raw": "raw", "gspf_nopred": "gspf", "gspf_s6": "gspf",
+    est_kind = {"gspf": "gspf", "sir": "sir", "ukf": "ukf", "imm": "imm", "rbpf": "rbpf", "raw": "raw", "gspf_nopred": "gspf", "gspf_s6": "gspf",
                 "oracle": "raw", "true_kf": "raw"}     # the bounds are timed as what they replace (no filter)
     methods, ablations = [], []
     for i, (key, label, trk, ck, main) in enumerate(plan):
@@ -368,7 +375,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     r.update(_metrics_block(ilc_log.t, ilc_err, np.arange(B), S))
     r["compute_ms_per_frame"], r["compute_ms_per_frame_std"] = timing["raw"][0], timing["raw"][1]
     r["controller_us_per_tick_batched"] = float(ilc_ct[0] / max(ilc_ticks, 1) / B * 1e6)
-    methods.insert(4, r)                      # after the four trackers
+    methods.insert(5, r)                      # after the five trackers
 
     # ---- estimator accuracy (capture-time error, 2-sigma coverage) ------------------------------
     t_cap = tracks["gspf"].t_capture
@@ -377,7 +384,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
     kk = np.round(np.nan_to_num(t_cap) * rig.frame_rate).astype(int)
     pcap_true[okc] = pc[kk[okc]]
     est = {}
-    for k in ("gspf", "sir", "ukf", "imm", "raw"):
+    for k in ("gspf", "sir", "ukf", "imm", "rbpf", "raw"):
         tr = tracks[k]
         d = tr.p_est - pcap_true
         sd = np.sqrt(np.einsum("kbii->kbi", tr.cov_est))
@@ -420,7 +427,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
 
     def _truth_of(name):
         return _episode_truth(target if name == "cosine" else make_target(name), setup.frame_times, t_log, seeds)
-    conditions = B0.run_conditions(setup, {k: specs[k] for k in ("gspf", "sir", "ukf", "imm")}, _truth_of, seeds, S, plant,
+    conditions = B0.run_conditions(setup, {k: specs[k] for k in ("gspf", "sir", "ukf", "imm", "rbpf")}, _truth_of, seeds, S, plant,
                                    dt=dt, log_every=le,
                                    progress=lambda d, tot, txt: prog(0.8 + 0.08 * d / max(tot, 1), 1, txt))
     conditions_s = time.perf_counter() - t0

@@ -61,6 +61,10 @@ def choose_models(setup, base_specs, p_capture, *, quick=False, progress=None):
     # manoeuvre levels (the mode only has to explain the frames the CV mode cannot).
     out["imm"], tables["imm"] = select_motion(setup, base_specs["imm"], pc, seeds,
                                               IMM_QUICK_GRID if quick else IMM_GRID, progress=progress)
+    # The Rao-Blackwellised PF has the IMM's modes; its CA density is chosen on the same grid, by its own
+    # likelihood (a Kalman filter per particle: the CA mode costs it no sample diversity).
+    out["rbpf"], tables["rbpf"] = select_motion(setup, base_specs["rbpf"], pc, seeds,
+                                                IMM_QUICK_GRID if quick else IMM_GRID, progress=progress)
     return out, {"heldout_seeds": seeds, "tables": tables,
                  "chosen": {k: {"motion": v.motion, "q": v.q, "tau": v.tau} for k, v in out.items()}}
 
@@ -196,11 +200,14 @@ def report_models(rep, res):
                   "sharp stereo likelihood keeps only a cloud of 0.3-2 mm, and a cloud whose velocity or "
                   "acceleration is wrong drifts away faster than selection can move it (about one cloud width per "
                   "frame), with the ESS looking healthy; even q = 1 m^2/s^5 does not save it. The GSPF works with "
-                  "1,000 samples per component at 4x the cost, the regularized PF in some seeds only. A proposal "
-                  "that uses the measurement (an unscented / Gaussian-sum proposal) or a Rao-Blackwellised PF "
-                  "(velocity and acceleration marginalised by Kalman steps) is the principled remedy; neither, nor "
-                  "an IMM, is built yet, so the particle filters keep their best constant-velocity model, and the "
-                  "budget shows what that costs them: the prediction part.",
+                  "1,000 samples per component at 4x the cost, the regularized PF in some seeds only. So the GSPF "
+                  "and SIR keep their best constant-velocity model, and the budget shows what that costs them: the "
+                  "prediction part. The principled remedy is the Rao-Blackwellised PF (RBPF row): its particles "
+                  "sample only the discrete sequences a Kalman filter cannot carry (which motion mode holds, CV or "
+                  "CA, and which measurement-noise class: inlier or outlier per camera, or the scale of a "
+                  "heavy-tailed noise), each particle carries a Kalman filter of the kinematics, and each step draws "
+                  "the mode and class from the optimal proposal. The CA mode then costs no sample diversity, and "
+                  "100 particles suffice.",
                   cls="note")
 
 
@@ -256,7 +263,9 @@ def report_conditions(rep, res, plt):
                "estimate at capture RMSE (mm)", "settled < 5 mm", "tracks lost (restarted)"], rows,
               caption="Every estimator (with its held-out-chosen motion model and the servo of the main table) under "
                       "each condition; the particle filters' pixel likelihood models the condition (outlier mixture "
-                      "for wrong matches, Student-t for heavy tails), the UKF stays Gaussian. Mean ± std over seeds; "
+                      "for wrong matches, Student-t for heavy tails; the RBPF's noise classes are that likelihood's "
+                      "components: inlier / outlier per camera, or a 4-class scale mixture per camera), the UKF and "
+                      "the IMM stay Gaussian and gate. Mean ± std over seeds; "
                       "all estimators see the same camera noise. A filter whose estimate becomes non-finite (every "
                       "particle weight zero) loses its track; it is counted and the track starts again.")
     fig, ax = plt.subplots(figsize=(11, 4))

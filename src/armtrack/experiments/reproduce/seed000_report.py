@@ -93,7 +93,10 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
         f"{S['gspf']['n_components']} components x M = {S['gspf']['n_samples']} samples (eqs. 19-28, Kotecha-Djuric "
         f"GSPF-I), SIR with N = {S['sir']['n_particles']} particles, UKF, and an IMM (Blom & Bar-Shalom) of a CV "
         f"mode (q = {S['imm']['q_cv']:g} m^2/s^3) and a CA mode, {S['imm']['p_switch'] * 100:g}% switching per frame, "
-        "EKF-matched. Each filter's motion model (CV, CA or Singer; the IMM's CA density) and noise level are chosen "
+        "EKF-matched; and a Rao-Blackwellised PF (Chen & Liu's mixture Kalman filter; Doucet, Gordon & "
+        f"Krishnamurthy's RBPF for jump Markov linear systems) with N = {S['rbpf']['n_particles']} particles over the "
+        "same two modes and the pixel likelihood's noise classes, a Kalman filter per particle, modes and classes "
+        "drawn from the optimal proposal. Each filter's motion model (CV, CA or Singer; the IMM's and the RBPF's CA density) and noise level are chosen "
         "by the predictive likelihood of held-out episodes (below); the session-6 tracker (CV, q = 0.02 m^2/s^3) is "
         "kept as an ablation.",
         "Track management, the same for every filter: a track starts from two consecutive triangulated points that "
@@ -181,7 +184,7 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
     rep.figure(fig, "fig6_trajectory", "True target, triangulated points, GSPF estimate and tool path (seed 0).")
 
     # ---- Fig. 7: comparison
-    main_keys = [k for k in ("gspf", "sir", "ukf", "imm", "jac", "arc", "adrc", "oracle") if k in {p[0] for p in plan}]
+    main_keys = [k for k in ("gspf", "sir", "ukf", "imm", "rbpf", "jac", "arc", "adrc", "oracle") if k in {p[0] for p in plan}]
     labels = {p[0]: p[1] for p in plan}
     fig, ax = plt.subplots(1, 2, figsize=(13, 4.8))
     ax[0].plot(p_log[:, b0, 1], p_log[:, b0, 0], "k-", lw=2.5, label="target")
@@ -329,7 +332,7 @@ def _goals_reading(res) -> str:
     def mm(k, p):
         return b[k][p]["rmse_m"] * 1e3
 
-    pf = [k for k in ("gspf", "sir") if k in b]
+    pf = [k for k in ("gspf", "sir", "rbpf") if k in b]
     gauss = [k for k in ("ukf", "imm") if k in b]
     worst = max(b[k]["control_share"] for k in pf + gauss)
     est = ", ".join("%s %.2f" % (k.upper(), mm(k, "estimate")) for k in pf + gauss)
@@ -343,7 +346,8 @@ def _goals_reading(res) -> str:
             f"commanded target itself: the estimate at capture ({est} mm) and its prediction over the latency "
             f"({pred} mm). The bound rows show that this is the motion model, not control: with the true state the "
             f"same pipeline reaches {mm('oracle', 'total'):.2f} mm, and a Kalman filter that knows the target's true "
-            f"motion {mm('true_kf', 'total'):.2f} mm. The particle filters keep a constant-velocity model (see the "
-            "model choice above), which is why their prediction part exceeds the UKF's and the IMM's. Settling below 5 mm within "
+            f"motion {mm('true_kf', 'total'):.2f} mm. The GSPF and SIR filters keep a constant-velocity model (see "
+            "the model choice above), which is why their prediction part exceeds the UKF's, the IMM's and the "
+            "RBPF's (which carries the CA mode in its per-particle Kalman filters). Settling below 5 mm within "
             "3 s needs the maximum error over the rest of the run below 5 mm; the trackers' max / RMSE ratio is "
             f"{ratio:.1f}, so that needs an RMSE of about {5.0 / ratio:.1f} mm, below every pixel-only tracker here.")
