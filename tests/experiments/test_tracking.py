@@ -308,3 +308,29 @@ def test_imm_scenario_options_are_validated_with_the_file_path():
     d["estimator"] = {"type": "gspf", "options": {"q_cv": 0.005}}
     with pytest.raises(InputError, match="q_cv"):
         validate_scenario(d)
+
+
+def test_rbpf_scenario_options_are_validated_with_the_file_path():
+    import copy
+    from pathlib import Path
+
+    from armtrack.errors import InputError
+    from armtrack.experiments.schema import load_scenario_dict, validate_scenario
+    base = load_scenario_dict(Path(__file__).resolve().parents[2] / "scenarios" / "aubo_i5_figure8_target.toml")
+    base["estimator"] = {"type": "rbpf", "motion": "ca", "q": 0.01, "robust": "student_t",
+                         "options": {"n_particles": 50, "scale_classes": 3, "p_switch": 0.05}}
+    ok = validate_scenario(copy.deepcopy(base))
+    assert ok["estimator"]["options"] == {"n_particles": 50, "scale_classes": 3, "p_switch": 0.05}
+    for opts, where, msg in [({"n_particles": 0}, "estimator.options.n_particles", ">= 1"),
+                             ({"scale_classes": 0}, "estimator.options.scale_classes", ">= 1"),
+                             ({"p_switch": 0.0}, "estimator.options", "p_switch"),
+                             ({"n_components": 3}, "estimator.options", "n_components")]:
+        d = copy.deepcopy(base)
+        d["estimator"]["options"] = opts
+        with pytest.raises(InputError, match=msg) as e:
+            validate_scenario(d)
+        assert e.value.path == where, (opts, e.value.path)
+    d = copy.deepcopy(base)
+    d["estimator"]["motion"] = "cv"
+    with pytest.raises(InputError, match="RBPF tracker pairs a CV mode"):
+        validate_scenario(d)

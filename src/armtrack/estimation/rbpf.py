@@ -101,6 +101,34 @@ def _sym(a):
     return 0.5 * (a + _T(a))
 
 
+def _cholesky_small(S: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factors of a stack of small SPD matrices (..., m, m), column by column.
+
+    A loop over the m columns with whole-stack operations: for the m <= 6 of
+    a measurement this is several times faster than ``np.linalg.cholesky`` on
+    a stack of thousands.  A non-positive pivot raises ``LinAlgError``.
+    """
+    m = S.shape[-1]
+    L = np.zeros_like(S)
+    for j in range(m):
+        piv = S[..., j, j] - np.einsum("...k,...k->...", L[..., j, :j], L[..., j, :j])
+        if not np.all(piv > 0):
+            raise np.linalg.LinAlgError("not positive definite")
+        L[..., j, j] = np.sqrt(piv)
+        for i in range(j + 1, m):
+            L[..., i, j] = (S[..., i, j] - np.einsum("...k,...k->...", L[..., i, :j], L[..., j, :j])) / L[..., j, j]
+    return L
+
+
+def _forward_sub(L: np.ndarray, Bm: np.ndarray) -> np.ndarray:
+    """``X = L^-1 Bm`` for lower-triangular L (..., m, m) and Bm (..., m, k), row by row."""
+    X = np.empty(np.broadcast_shapes(L.shape[:-1], Bm.shape[:-1]) + Bm.shape[-1:])
+    for i in range(L.shape[-1]):
+        X[..., i, :] = (Bm[..., i, :] - np.einsum("...k,...kj->...j", L[..., i, :i], X[..., :i, :])) \
+            / L[..., i, i][..., None]
+    return X
+
+
 def student_t_scales(nu: float, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Precision scales ``lam`` and prior log-probabilities of an n-class Student-t scale mixture.
 
@@ -387,8 +415,16 @@ class RaoBlackwellPF:
     def predict(params: RBPFParams, state: RBPFState, rng=None) -> RBPFState:
         """Mode-matched Kalman predictions of every particle (step 1): ``pred_means`` (B, N, r, d)."""
         F, Q = params.F, params.Q
-        xp = np.einsum("jde,bne->bnjd", F, state.means)
-        Pp = _sym(F @ state.covs[:, :, None] @ _T(F) + Q)
+        B, N, d = state.means.shape
+        r = F.shape[0]
+        xp = np.empty((B, N, r, d))
+        Pp = np.empty((B, N, r, d, d))
+        P2 = state.covs.reshape(B * N * d, d)
+        for j in range(r):            # r modes, each one 2-D matmul over every particle (not a batched one)
+            xp[:, :, j] = state.means @ F[j].T
+            PFt = (P2 @ F[j].T).reshape(B * N, d, d)                     # P F^T
+            FPFt = (np.ascontiguousarray(_T(PFt)).reshape(B * N * d, d) @ F[j].T).reshape(B, N, d, d)
+            Pp[:, :, j] = _sym(FPFt) + Q[j]
         return RBPFState(state.means, state.covs, state.modes, state.logw, np.zeros(state.logw.shape[0]), xp, Pp,
                          state.k + 1)
 
@@ -424,6 +460,9 @@ class RaoBlackwellPF:
         prior = params.logPi[state.modes]                     # (B, N, r): log Pi[s_i, j]
         seen = ~miss
         a = np.full((B, N, r, C), -np.inf)
+        HP_all = np.zeros((B, N, r, m, d))
+        L_all = np.broadcast_to(np.eye(m), (B, N, r, C, m, m)).copy()
+        y_all = np.zeros((B, N, r, C, m))
         if seen.any():
             b = np.flatnonzero(seen)
             if hasattr(meas, "jacobian") and hasattr(meas, "h"):
@@ -437,23 +476,25 @@ class RaoBlackwellPF:
             H = np.where(off[..., None], 0.0, H)
             Rb = np.asarray(meas.covariance(B, R), float)[b]   # (b, m, m)
             Rc = nc.scale[None, :, :, None] * Rb[:, None] * nc.scale[None, :, None, :]  # (b, C, m, m)
-            HPHt = _sym(H @ Pp[b] @ _T(H))                     # (b, N, r, m, m)
+            HP = H @ Pp[b]                                     # (b, N, r, m, d)
+            HPHt = _sym(HP @ _T(H))                            # (b, N, r, m, m)
             mm = nc.mask[:, :, None] * nc.mask[:, None, :]     # (C, m, m)
             S = mm * (HPHt[:, :, :, None] + Rc[:, None, None]) + np.eye(m) * (1.0 - nc.mask)[:, None, :]
             nu = (z[b][:, None, None, :] - zhat)[:, :, :, None, :] * nc.mask   # (b, N, r, C, m)
             # a class that uses a block the particle cannot be seen in has no support
             blind = np.any(off[:, :, :, None, :] & (nc.mask > 0), axis=-1)    # (b, N, r, C)
             try:
-                L = np.linalg.cholesky(S)
+                L = _cholesky_small(S)
             except np.linalg.LinAlgError:
                 raise NumericalError(f"RBPF step {state.k}: an innovation covariance is not positive definite "
                                      f"(episodes {b.tolist()})") from None
-            y = np.linalg.solve(L, nu[..., None])[..., 0]
+            y = _forward_sub(L, nu[..., None])[..., 0]
             logdet = 2.0 * np.log(np.diagonal(L, axis1=-2, axis2=-1)).sum(-1)
             used = nc.mask.sum(-1)                             # (C,)
             ll = -0.5 * (np.einsum("...m,...m->...", y, y) + logdet + used * _LOG_2PI) + nc.logout + nc.logprior
             ll = np.where(blind | np.isnan(ll), -np.inf, ll)
             a[b] = prior[b][..., None] + ll
+            HP_all[b], L_all[b], y_all[b] = HP, L, np.where(np.isfinite(y), y, 0.0)
         lse = logsumexp(a.reshape(B, N, r * C), axis=-1)      # (B, N)
         tot = logsumexp(state.logw + lse, axis=-1)            # (B,): log p(z_k | z_{1:k-1})
         informative = seen & np.isfinite(tot)
@@ -483,29 +524,18 @@ class RaoBlackwellPF:
         Pj = Pp[bi, anc, j]                                   # (B, N, d, d)
         xn, Pn = xj.copy(), Pj.copy()
         if live.any():
+            # the Kalman update with the drawn (mode, class), from the factors of step 2: with L the Cholesky
+            # factor of the class's innovation covariance and y = L^-1 nu, W^T = L^-1 H P gives
+            # x+ = x + W y and P+ = P - W W^T (masked rows: identity in L, zero in H and y)
             g = np.flatnonzero(live.any(axis=1))
-            cg = c[g]
-            x_, P_ = xj[g], Pj[g]
-            if hasattr(meas, "jacobian") and hasattr(meas, "h"):
-                Hs = np.asarray(meas.jacobian(x_), float)
-                zs = np.asarray(meas.h(x_), float)
-            else:
-                Hs = np.broadcast_to(np.asarray(meas.H, float), (g.size, N, m, d))
-                zs = x_ @ np.asarray(meas.H, float).T
-            mk = nc.mask[cg] * live[g][..., None]             # (g, N, m): dead particles use no rows
-            Hm = np.where(mk[..., None] > 0, Hs, 0.0)
-            Rg = np.asarray(meas.covariance(B, R), float)[g][:, None]        # (g, 1, m, m)
-            Rcm = (nc.scale[cg] * mk)[..., :, None] * Rg * (nc.scale[cg] * mk)[..., None, :]
-            Sg = _sym(Hm @ P_ @ _T(Hm) + Rcm) + np.eye(m) * (1.0 - mk)[..., None, :]
-            PHt = P_ @ _T(Hm)
-            try:
-                Kg = _T(np.linalg.solve(Sg, _T(PHt)))         # (g, N, d, m)
-            except np.linalg.LinAlgError:
-                raise NumericalError(f"RBPF step {state.k}: singular innovation covariance") from None
-            nu_g = np.where(mk > 0, z[g][:, None, :] - zs, 0.0)
-            xn[g] = x_ + np.einsum("bnij,bnj->bni", Kg, nu_g)
-            I_KH = np.eye(d) - Kg @ Hm
-            Pn[g] = _sym(I_KH @ P_ @ _T(I_KH) + Kg @ Rcm @ _T(Kg))
+            bg = g[:, None]
+            ag, jg, cg = anc[g], j[g], c[g]
+            HmP = HP_all[bg, ag, jg] * nc.mask[cg][..., None]               # (g, N, m, d): H P, used rows
+            Lg, yg = L_all[bg, ag, jg, cg], y_all[bg, ag, jg, cg]
+            Wt = _forward_sub(Lg, HmP)                                       # (g, N, m, d) = L^-1 H P
+            lv = live[g][..., None]
+            xn[g] = np.where(lv, xj[g] + np.einsum("gnmd,gnm->gnd", Wt, yg), xj[g])
+            Pn[g] = np.where(lv[..., None], _sym(Pj[g] - _T(Wt) @ Wt), Pj[g])
         new = RBPFState(xn, Pn, j.astype(np.int64), logw, loglik, None, None, state.k)
         return RaoBlackwellPF.estimate(params, new), new
 

@@ -444,6 +444,7 @@ def run(out_dir: Path, *, quick: bool = False, progress=None) -> dict:
         "budget": budget,
         "goals": B0.goals(methods, budget, S),
         "conditions": conditions,
+        "condition_goals": B0.condition_goals(conditions),
         "timing_s": {"model_choice": model_s, "simulation_main": sim_s, "ilc": ilc_s, "other_targets": other_s,
                      "conditions": conditions_s, "total": time.perf_counter() - t_start},
         "paper": PAPER,

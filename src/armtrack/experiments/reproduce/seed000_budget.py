@@ -26,7 +26,7 @@ from armtrack.experiments.tracking_budget import BUDGET_PARTS, budget_summary, e
 from armtrack.experiments.tracking_models import MOTION_GRID, QUICK_GRID, select_motion
 from armtrack.experiments.tracking_spec import GAUSSIAN_ESTIMATORS
 
-__all__ = ["choose_models", "budgets", "goals", "CONDITIONS", "run_conditions", "report_models", "report_budget",
+__all__ = ["choose_models", "budgets", "goals", "condition_goals", "CONDITIONS", "run_conditions", "report_models", "report_budget",
            "report_conditions"]
 
 #: Seeds of the held-out episodes used only to choose the motion models.
@@ -176,6 +176,35 @@ def run_conditions(setup, specs, target_truth_fn, seeds, S, plant, *, dt, log_ev
     return out
 
 
+#: The particle-filter trackers and the Gaussian ones, as the conditions' reading compares them.
+PF_TRACKERS = ("gspf", "sir", "rbpf")
+GAUSSIAN_TRACKERS = ("ukf", "imm")
+
+
+def condition_goals(conditions):
+    """The conditions' reading: each PF's ratio to its own nominal RMSE under outliers and drops (goal: < 2),
+    and per condition the best particle filter against the best Gaussian filter."""
+    nom = conditions["nominal"]
+    out = {"ratio_to_nominal": {}, "best": {}}
+    for k in PF_TRACKERS:
+        if k not in nom or nom[k]["rmse_m"] is None:
+            continue
+        r = {}
+        for c in ("outliers", "drops"):
+            v = conditions[c][k]["rmse_m"]
+            r[c] = None if v is None else v / nom[k]["rmse_m"]
+        r["meets"] = all(x is not None and x < 2.0 for x in r.values())
+        out["ratio_to_nominal"][k] = r
+    for c, d in conditions.items():
+        def best(keys):
+            ok = [(d[k]["rmse_m"], k) for k in keys if k in d and d[k]["rmse_m"] is not None]
+            return min(ok) if ok else (None, None)
+        (pv, pk), (gv, gk) = best(PF_TRACKERS), best(GAUSSIAN_TRACKERS)
+        out["best"][c] = {"pf": pk, "pf_rmse_m": pv, "gaussian": gk, "gaussian_rmse_m": gv,
+                          "pf_over_gaussian": None if pv is None or gv is None else pv / gv}
+    return out
+
+
 # ---------------------------------------------------------------------- report sections
 def report_models(rep, res):
     mc = res["model_choice"]
@@ -268,6 +297,22 @@ def report_conditions(rep, res, plt):
                       "the IMM stay Gaussian and gate. Mean ± std over seeds; "
                       "all estimators see the same camera noise. A filter whose estimate becomes non-finite (every "
                       "particle weight zero) loses its track; it is counted and the track starts again.")
+    cg = res.get("condition_goals")
+    if cg:
+        rows = [[k.upper()] + [("—" if r[c] is None else f"{r[c]:.2f}x") for c in ("outliers", "drops")]
+                + ["yes" if r["meets"] else "no"] for k, r in cg["ratio_to_nominal"].items()]
+        rep.table(["particle filter", "5% wrong matches / nominal", "50% drops / nominal", "both < 2x"], rows,
+                  caption="The goal: under outliers and drops a PF tracker's closed-loop RMSE stays below twice its "
+                          "own nominal RMSE.")
+        rows = [[cond[c]["label"], (b["pf"] or "—").upper(), _mm(b["pf_rmse_m"]), (b["gaussian"] or "—").upper(),
+                 _mm(b["gaussian_rmse_m"]),
+                 "—" if b["pf_over_gaussian"] is None else f"{b['pf_over_gaussian']:.2f}"]
+                for c, b in cg["best"].items()]
+        rep.table(["condition", "best PF", "RMSE (mm)", "best Gaussian filter", "RMSE (mm)", "PF / Gaussian"], rows,
+                  caption="Where a particle filter wins (ratio < 1) and where it does not. A ratio near 1 means the "
+                          "Gaussian filter with a validation gate already handles the condition; see the report's "
+                          "reading below the table.")
+        rep.paragraph(_conditions_reading(cg), cls="note")
     fig, ax = plt.subplots(figsize=(11, 4))
     cn = list(cond)
     x = np.arange(len(cn))
@@ -283,3 +328,24 @@ def report_conditions(rep, res, plt):
     ax.legend(fontsize=8)
     ax.set_title("Trackers under the conditions (mean ± std over seeds)")
     rep.figure(fig, "fig_conditions", "Closed-loop RMSE of each tracker under each condition.")
+
+
+def _mm(v):
+    return "—" if v is None else f"{v * 1e3:.2f}"
+
+
+def _conditions_reading(cg) -> str:
+    """Which conditions the particle filter wins, from this run's numbers, and why the others are ties."""
+    win = [c for c, b in cg["best"].items() if b["pf_over_gaussian"] is not None and b["pf_over_gaussian"] < 0.97]
+    tie = [c for c, b in cg["best"].items() if b["pf_over_gaussian"] is not None and 0.97 <= b["pf_over_gaussian"]
+           <= 1.03]
+    lose = [c for c, b in cg["best"].items() if b["pf_over_gaussian"] is not None and b["pf_over_gaussian"] > 1.03]
+    txt = (f"The best particle filter beats the best Gaussian filter by more than 3% under: {', '.join(win) or 'none'}; "
+           f"within 3% (a tie) under: {', '.join(tie) or 'none'}; it loses under: {', '.join(lose) or 'none'}. ")
+    return txt + ("Why: heavy-tailed noise is where a Gaussian filter is mis-specified whatever its gate (a "
+                  "Student-t residual of 3-5 sigma is common, and is either used at full weight or thrown away), "
+                  "while the RBPF's scale classes weigh each camera's residual by its posterior scale. Wrong stereo "
+                  "matches are gross (10-40 mm): the Gaussian filters' validation gate rejects them almost always, "
+                  "so the outlier mixture has little left to win. Drops and occlusions remove information that no "
+                  "likelihood model can restore: there the motion model decides, and the RBPF has the IMM's. The "
+                  "GSPF and SIR lose wherever their constant-velocity model does (drops above all).")
