@@ -141,9 +141,11 @@ def test_unknown_estimator_lists_valid_names():
         TrackerSpec("x", "kalmanish")
 
 
-def test_imm_tracker_with_two_identical_modes_is_the_ekf_tracker(robot, rig, monkeypatch):
-    """The IMM tracker's machinery (mixing, mode probabilities, combination) is exact when both modes are the
-    same model: it must then equal the EKF tracker on the same pixels, step for step (two code paths)."""
+@pytest.mark.parametrize("kind,opts", [("imm", {"p_switch": 0.3}), ("rbpf", {"p_switch": 0.3, "n_particles": 8})])
+def test_mode_trackers_with_two_identical_modes_are_the_ekf_tracker(robot, rig, monkeypatch, kind, opts):
+    """With both modes the same model the IMM's machinery (mixing, mode probabilities, combination) is exact,
+    and every RBPF particle carries the same Kalman filter (Gaussian noise: one class): each must then equal
+    the EKF tracker on the same pixels, step for step (other code paths), whatever the RBPF's draws."""
     target = CosineTarget()
     imp = Imperfections(sigma_px=0.5, latency_frames=2, p_drop=0.2)
     setup = TrackingSetup(robot, rig, imp, 1.0, initial_configuration(robot, (0.55, -0.25, 0.3)))
@@ -153,37 +155,13 @@ def test_imm_tracker_with_two_identical_modes_is_the_ekf_tracker(robot, rig, mon
     ekf = run_vision(setup, TrackerSpec("e", "ekf", motion="ca", q=0.01), pf, *_rngs(2, 0))
     orig = TV._imm_models
 
-    def same_modes(spec, rig_, mot, opts):
-        models, o = orig(spec, rig_, mot, opts)
+    def same_modes(spec, rig_, mot, opts_):
+        models, o = orig(spec, rig_, mot, opts_)
         return (constant_acceleration(rig_.dt, spec.q), models[1]), o
     monkeypatch.setattr(TV, "_imm_models", same_modes)
-    imm = run_vision(setup, TrackerSpec("i", "imm", motion="ca", q=0.01, options={"p_switch": 0.3}), pf,
-                     *_rngs(2, 0))
-    np.testing.assert_allclose(imm.p_est, ekf.p_est, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(imm.q_ref, ekf.q_ref, rtol=0, atol=1e-8)
-
-
-def test_rbpf_tracker_with_two_identical_modes_is_the_ekf_tracker(robot, rig, monkeypatch):
-    """Gaussian noise and two copies of one model: every particle carries the same Kalman filter, so the
-    Rao-Blackwellised PF tracker must equal the EKF tracker (same gate, same pixels), whatever its draws."""
-    target = CosineTarget()
-    imp = Imperfections(sigma_px=0.5, latency_frames=2, p_drop=0.2)
-    setup = TrackingSetup(robot, rig, imp, 1.0, initial_configuration(robot, (0.55, -0.25, 0.3)))
-    pf = np.stack([target_truth(target, setup.frame_times)[0]] * 2, 1)
-    from armtrack.estimation import constant_acceleration
-    from armtrack.experiments import tracking_vision as TV
-    ekf = run_vision(setup, TrackerSpec("e", "ekf", motion="ca", q=0.01), pf, *_rngs(2, 0))
-    orig = TV._imm_models
-
-    def same_modes(spec, rig_, mot, opts):
-        models, o = orig(spec, rig_, mot, opts)
-        return (constant_acceleration(rig_.dt, spec.q), models[1]), o
-    monkeypatch.setattr(TV, "_imm_models", same_modes)
-    rb = run_vision(setup, TrackerSpec("r", "rbpf", motion="ca", q=0.01, options={"p_switch": 0.3,
-                                                                                   "n_particles": 8}), pf,
-                    *_rngs(2, 0))
-    np.testing.assert_allclose(rb.p_est, ekf.p_est, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(rb.q_ref, ekf.q_ref, rtol=0, atol=1e-8)
+    two = run_vision(setup, TrackerSpec("m", kind, motion="ca", q=0.01, options=opts), pf, *_rngs(2, 0))
+    np.testing.assert_allclose(two.p_est, ekf.p_est, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(two.q_ref, ekf.q_ref, rtol=0, atol=1e-8)
 
 
 def test_imm_tracker_options_are_checked(robot, rig):
@@ -286,24 +264,40 @@ def test_validation_gate_keeps_wrong_stereo_matches_out_of_a_gaussian_filter(rob
     assert abs(rmse["clean", True] - rmse["clean", False]) < 0.05 * rmse["clean", False], rmse
 
 
-def test_imm_scenario_options_are_validated_with_the_file_path():
-    import copy
+def _figure8_with(estimator):
     from pathlib import Path
 
-    from armtrack.errors import InputError
-    from armtrack.experiments.schema import load_scenario_dict, validate_scenario
+    from armtrack.experiments.schema import load_scenario_dict
     base = load_scenario_dict(Path(__file__).resolve().parents[2] / "scenarios" / "aubo_i5_figure8_target.toml")
-    base["estimator"] = {"type": "imm", "motion": "ca", "q": 0.01, "options": {"q_cv": 0.005, "p_switch": 0.05}}
-    ok = validate_scenario(copy.deepcopy(base))
-    assert ok["estimator"]["options"] == {"q_cv": 0.005, "p_switch": 0.05}
-    for opts, where, msg in [({"p_switch": 0.0}, "estimator.options", "p_switch"),
-                             ({"q_cv": -1.0}, "estimator.options.q_cv", ">= 0"),
-                             ({"p_switch": 2.0}, "estimator.options.p_switch", "<= 1")]:
+    base["estimator"] = estimator
+    return base
+
+
+def _options_rejected(base, cases):
+    """Each ``(options, error path, message)`` of ``cases`` is refused with that path and message."""
+    import copy
+
+    from armtrack.errors import InputError
+    from armtrack.experiments.schema import validate_scenario
+    for opts, where, msg in cases:
         d = copy.deepcopy(base)
         d["estimator"]["options"] = opts
         with pytest.raises(InputError, match=msg) as e:
             validate_scenario(d)
         assert e.value.path == where, (opts, e.value.path)
+
+
+def test_imm_scenario_options_are_validated_with_the_file_path():
+    import copy
+
+    from armtrack.errors import InputError
+    from armtrack.experiments.schema import validate_scenario
+    base = _figure8_with({"type": "imm", "motion": "ca", "q": 0.01, "options": {"q_cv": 0.005, "p_switch": 0.05}})
+    ok = validate_scenario(copy.deepcopy(base))
+    assert ok["estimator"]["options"] == {"q_cv": 0.005, "p_switch": 0.05}
+    _options_rejected(base, [({"p_switch": 0.0}, "estimator.options", "p_switch"),
+                             ({"q_cv": -1.0}, "estimator.options.q_cv", ">= 0"),
+                             ({"p_switch": 2.0}, "estimator.options.p_switch", "<= 1")])
     d = copy.deepcopy(base)
     d["estimator"] = {"type": "gspf", "options": {"q_cv": 0.005}}
     with pytest.raises(InputError, match="q_cv"):
@@ -312,24 +306,17 @@ def test_imm_scenario_options_are_validated_with_the_file_path():
 
 def test_rbpf_scenario_options_are_validated_with_the_file_path():
     import copy
-    from pathlib import Path
 
     from armtrack.errors import InputError
-    from armtrack.experiments.schema import load_scenario_dict, validate_scenario
-    base = load_scenario_dict(Path(__file__).resolve().parents[2] / "scenarios" / "aubo_i5_figure8_target.toml")
-    base["estimator"] = {"type": "rbpf", "motion": "ca", "q": 0.01, "robust": "student_t",
-                         "options": {"n_particles": 50, "scale_classes": 3, "p_switch": 0.05}}
+    from armtrack.experiments.schema import validate_scenario
+    base = _figure8_with({"type": "rbpf", "motion": "ca", "q": 0.01, "robust": "student_t",
+                          "options": {"n_particles": 50, "scale_classes": 3, "p_switch": 0.05}})
     ok = validate_scenario(copy.deepcopy(base))
     assert ok["estimator"]["options"] == {"n_particles": 50, "scale_classes": 3, "p_switch": 0.05}
-    for opts, where, msg in [({"n_particles": 0}, "estimator.options.n_particles", ">= 1"),
+    _options_rejected(base, [({"n_particles": 0}, "estimator.options.n_particles", ">= 1"),
                              ({"scale_classes": 0}, "estimator.options.scale_classes", ">= 1"),
                              ({"p_switch": 0.0}, "estimator.options", "p_switch"),
-                             ({"n_components": 3}, "estimator.options", "n_components")]:
-        d = copy.deepcopy(base)
-        d["estimator"]["options"] = opts
-        with pytest.raises(InputError, match=msg) as e:
-            validate_scenario(d)
-        assert e.value.path == where, (opts, e.value.path)
+                             ({"n_components": 3}, "estimator.options", "n_components")])
     d = copy.deepcopy(base)
     d["estimator"]["motion"] = "cv"
     with pytest.raises(InputError, match="RBPF tracker pairs a CV mode"):

@@ -217,8 +217,22 @@ def embed_models(models, ndim: int = 3, what: str = "the IMM's modes"):
     return models, F, Q, dims
 
 
+class ModeParams:
+    """``dim`` and ``n_models`` of a params class holding r zero-padded modes ``F`` (r, d, d) (IMM, RBPF)."""
+
+    @property
+    def dim(self) -> int:
+        """Common state dimension d (the largest model's)."""
+        return self.F.shape[-1]
+
+    @property
+    def n_models(self) -> int:
+        """Number of modes r."""
+        return self.F.shape[0]
+
+
 @dataclass(frozen=True, eq=False)
-class IMMParams:
+class IMMParams(ModeParams):
     """Parameters of the IMM.
 
     Parameters
@@ -288,16 +302,6 @@ class IMMParams:
         object.__setattr__(self, "F", F)
         object.__setattr__(self, "Q", Q)
         object.__setattr__(self, "dims", dims)
-
-    @property
-    def dim(self) -> int:
-        """Common state dimension d (the largest model's)."""
-        return self.F.shape[-1]
-
-    @property
-    def n_models(self) -> int:
-        """Number of modes r."""
-        return self.F.shape[0]
 
 
 @dataclass(frozen=True, eq=False)

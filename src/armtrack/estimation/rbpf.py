@@ -84,7 +84,7 @@ from scipy.stats import gamma as _gamma
 
 from ..errors import InputError, NumericalError
 from .base import Estimate, broadcast_prior, draw_uniform, missing_rows, rng_batch, rng_subset
-from .imm import _check_probabilities, check_gaussian_measurement, embed_models
+from .imm import ModeParams, _check_probabilities, check_gaussian_measurement, embed_models
 from .resampling import get_resampler
 
 __all__ = ["RBPFParams", "RBPFState", "RaoBlackwellPF", "NoiseClasses", "noise_classes", "student_t_scales",
@@ -234,7 +234,7 @@ def noise_classes(measurement, scale_classes: int = 4) -> NoiseClasses:
 
 
 @dataclass(frozen=True, eq=False)
-class RBPFParams:
+class RBPFParams(ModeParams):
     """Parameters of the Rao-Blackwellised particle filter.
 
     Parameters
@@ -309,16 +309,6 @@ class RBPFParams:
         object.__setattr__(self, "Q", Q)
         object.__setattr__(self, "logPi", logPi)
         object.__setattr__(self, "noise", noise_classes(self.measurement, self.scale_classes))
-
-    @property
-    def dim(self) -> int:
-        """Common state dimension d."""
-        return self.F.shape[-1]
-
-    @property
-    def n_models(self) -> int:
-        """Number of modes r."""
-        return self.F.shape[0]
 
 
 @dataclass(frozen=True, eq=False)
