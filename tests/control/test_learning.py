@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from armtrack.control.learning import (ILCFeedforwardParams, ILCParams, IterativePDParams, SearchSpace,
-                                       ilc_contraction, ilc_update, iterative_pd, lifted_matrix, q_filter,
-                                       run_ilc)
+from armtrack.control.learning import (ILCFeedforwardParams, ILCGuard, ILCParams, IterativePDParams, SearchSpace,
+                                       ilc_contraction, ilc_guarded_update, ilc_update, iterative_pd, lifted_matrix,
+                                       q_filter, run_ilc)
 from armtrack.experiments.learning_runs import simulate_evaluator
 from armtrack.control.task_pd import TaskPDParams, TaskReference
 from armtrack.errors import InputError
@@ -60,6 +60,64 @@ def test_ilc_diverges_without_q_filter_and_q_filter_bounds_it():
     assert plain.max_abs[-1, 0] > 10 * plain.max_abs[0, 0]
     assert np.all(filt.max_abs[:, 0] < 2 * filt.max_abs[0, 0])
     assert filt.norms[-1, 0] < 0.5 * filt.norms[0, 0]
+
+
+def test_guarded_ilc_rejects_growing_trials_per_episode():
+    """Two episodes: a contracting plant (every trial accepted: exactly plain ILC) and the plant of the test
+    above at a gain where plain ILC grows (the guard rejects, halves the gain and converges)."""
+    Sh = np.eye(K, k=-1)
+    G_bad = np.eye(K) - 0.9 * Sh
+    G_good = first_order(0.8)
+    assert ilc_contraction(G_bad, 1.2) > 1 > ilc_contraction(G_good, 1.2)
+    assert ilc_contraction(G_bad, 0.6) < 1
+    prm = ILCParams(gamma_p=1.2, dt=0.01, lead=0)
+
+    def trial(u):
+        return np.stack([Y_D - G_good @ u[:, 0, 0], Y_D - G_bad @ u[:, 1, 0]], axis=1)[..., None]
+    u = np.zeros((K, 2, 1))
+    guard = ILCGuard.start(u)
+    plain = np.zeros((K, 2, 1))
+    norms, rejected = [], []
+    for k in range(30):
+        e = trial(u)
+        score = np.sqrt(np.mean(e[..., 0] ** 2, axis=0))
+        norms.append(score)
+        u, guard, acc = ilc_guarded_update(prm, guard, u, e, score, np.ones(2, bool), k)
+        rejected.append(~acc)
+        ep = trial(plain)
+        plain = ilc_update(prm, plain, ep, k)
+        # the contracting episode never rejects and is plain ILC, bit for bit (the same operations)
+        assert acc[0]
+        np.testing.assert_array_equal(u[:, 0], plain[:, 0])
+    norms, rejected = np.array(norms), np.array(rejected)
+    assert rejected[:, 1].any() and guard.scale[1] < 1 and guard.scale[0] == 1
+    # an accepted trial never exceeds 1.2 x the best before it; the last error is far below the first
+    best = np.minimum.accumulate(np.where(rejected[:, 1], np.inf, norms[:, 1]))
+    assert np.all(norms[1:, 1][~rejected[1:, 1]] <= 1.2 * best[:-1][~rejected[1:, 1]] + 1e-15)
+    assert guard.best[1] < 0.2 * norms[0, 1]
+    # plain ILC on the same plant ends worse than it started (it grows near Nyquist)
+    plain_end = np.sqrt(np.mean((Y_D - G_bad @ plain[:, 1, 0]) ** 2))
+    assert plain_end > norms[0, 1] and plain_end > 5 * guard.best[1]
+
+
+def test_guarded_ilc_failed_trial_restarts_from_the_last_accepted_one():
+    prm = ILCParams(gamma_p=0.8, dt=0.01, lead=1, q_cutoff=5.0)
+    rng = np.random.default_rng(3)
+    u0, e0, e1 = (rng.standard_normal((K, 3, 2)) for _ in range(3))
+    g = ILCGuard.start(u0)
+    u1, g, acc = ilc_guarded_update(prm, g, u0, e0, np.array([1.0, 1.0, 1.0]), np.ones(3, bool), 0)
+    assert acc.all()
+    np.testing.assert_array_equal(u1, ilc_update(prm, u0, e0, 0))
+    # trial 1: episode 0 fine, episode 1 failed (diverged), episode 2 grew by 1.5x > 1.2x
+    u2, g, acc = ilc_guarded_update(prm, g, u1, e1, np.array([0.9, np.nan, 1.5]), np.array([True, False, True]), 1)
+    assert acc.tolist() == [True, False, False]
+    np.testing.assert_allclose(u2[:, 0], ilc_update(prm, u1, e1, 1)[:, 0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(u2[:, 1:], ilc_update(prm, u0, 0.5 * e0, 1)[:, 1:], rtol=0, atol=1e-12)
+    assert g.scale.tolist() == [1.0, 0.5, 0.5] and g.best.tolist() == [0.9, 1.0, 1.0]
+    with pytest.raises(InputError, match="reject_factor"):
+        ilc_guarded_update(prm, g, u1, e1, np.ones(3), np.ones(3, bool), 1, reject_factor=0.5)
+    with pytest.raises(InputError, match="score and ok"):
+        ilc_guarded_update(prm, g, u1, e1, np.ones(2), np.ones(3, bool), 1)
 
 
 def test_ilc_update_variable_gains_and_pd_term():

@@ -21,6 +21,11 @@ bounded even where the unfiltered law would not be monotone.
 
 * :func:`ilc_update` -- one update (pure function).
 * :func:`run_ilc` -- repeat ``trial(u) -> e`` and the update.
+* :func:`ilc_guarded_update` -- the update with trial rejection, per
+  episode: a trial that failed (diverged) or whose error grew beyond a
+  factor of the best accepted one is discarded, and learning restarts from
+  the last accepted trial with the gain halved (a backtracking step on the
+  learning gain; the safeguard of an ILC on a real robot).
 * :class:`ILCFeedforward` (``"ilc_feedforward"``) -- a controller that plays
   a learnt joint-position table ``q_d(t) + u(t)`` on a position-commanded
   plant, so a trial is one ``simulate`` call.
@@ -54,7 +59,7 @@ from armtrack.control import _learning_numba
 from armtrack.control.base import Controller, Measurement, Reference, register
 from armtrack.errors import InputError
 
-__all__ = ["ILCParams", "ilc_gain", "ilc_update", "run_ilc", "ILCResult", "q_filter", "lifted_matrix",
+__all__ = ["ILCParams", "ilc_gain", "ilc_update", "ilc_guarded_update", "ILCGuard", "run_ilc", "ILCResult", "q_filter", "lifted_matrix",
            "ilc_contraction", "ILCFeedforward", "ILCFeedforwardParams", "SearchSpace", "IterativePDParams",
            "IterativePDResult", "iterative_pd", "grid_candidates", "spatial_errors"]
 
@@ -159,6 +164,71 @@ def ilc_update(params: ILCParams, u, e, k: int = 0) -> np.ndarray:
         de = np.gradient(el, params.dt, axis=0) if e.shape[0] > 1 else np.zeros_like(el)
         out = out + _apply_gain(gd, de)
     return q_filter(out, params.dt, params.q_cutoff, params.q_order)
+
+
+@dataclass(frozen=True, eq=False)
+class ILCGuard:
+    """State of :func:`ilc_guarded_update` for B episodes.
+
+    Attributes
+    ----------
+    u_ok, e_ok : (K, B, ...) the last accepted trial's input and error per episode
+    best : (B,) the best accepted trial score (inf before the first)
+    scale : (B,) the learning-gain factor (halved at each rejection)
+    """
+
+    u_ok: np.ndarray
+    e_ok: np.ndarray
+    best: np.ndarray
+    scale: np.ndarray
+
+    @classmethod
+    def start(cls, u0) -> "ILCGuard":
+        """The guard before trial 0, whose input is ``u0`` (K, B, ...)."""
+        u0 = np.asarray(u0, float)
+        if u0.ndim < 2:
+            raise InputError(f"u0 must be (K, B, ...), got shape {u0.shape}", path="u0")
+        B = u0.shape[1]
+        return cls(u0.copy(), np.zeros_like(u0), np.full(B, np.inf), np.ones(B))
+
+
+def ilc_guarded_update(params: ILCParams, guard: ILCGuard, u, e, score, ok, k: int = 0,
+                       reject_factor: float = 1.2):
+    """:func:`ilc_update` with trial rejection, per episode.
+
+    Trial k (input ``u``, error ``e``, both (K, B, ...)) is *accepted* for
+    episode b when ``ok[b]`` (it did not fail) and ``score[b] <=
+    reject_factor * best[b]`` (its error, e.g. the RMSE, grew by at most that
+    factor over the best accepted trial).  An accepted trial becomes the
+    base; a rejected one is discarded and the episode's gain is halved.  The
+    next input is ``ilc_update`` of the base input with the base error times
+    the episode's gain factor (P/D-type learning is linear in the error), so
+    with every trial accepted this is exactly :func:`ilc_update`.
+
+    Returns
+    -------
+    u_next : (K, B, ...) the input of trial k + 1
+    guard : ILCGuard
+    accepted : (B,) bool
+    """
+    u = np.asarray(u, float)
+    e = np.asarray(e, float)
+    score = np.asarray(score, float)
+    ok = np.asarray(ok, bool)
+    if not (np.isfinite(reject_factor) and reject_factor >= 1.0):
+        raise InputError(f"reject_factor must be >= 1, got {reject_factor!r}", path="reject_factor")
+    if u.shape != guard.u_ok.shape or e.shape != u.shape:
+        raise InputError(f"u {u.shape} and e {e.shape} must have the guard's shape {guard.u_ok.shape}", path="u")
+    B = u.shape[1]
+    if score.shape != (B,) or ok.shape != (B,):
+        raise InputError(f"score and ok must have shape ({B},), got {score.shape}, {ok.shape}", path="score")
+    acc = ok & np.isfinite(score) & (score <= reject_factor * guard.best)
+    u_ok, e_ok = guard.u_ok.copy(), guard.e_ok.copy()
+    u_ok[:, acc], e_ok[:, acc] = u[:, acc], np.nan_to_num(e[:, acc])
+    best = np.where(acc, np.minimum(guard.best, np.where(acc, score, np.inf)), guard.best)
+    scale = np.where(acc, guard.scale, 0.5 * guard.scale)
+    s = scale.reshape((1, B) + (1,) * (u.ndim - 2))
+    return ilc_update(params, u_ok, e_ok * s, k), ILCGuard(u_ok, e_ok, best, scale), acc
 
 
 @dataclass(eq=False)

@@ -28,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from armtrack.control.learning import ILCFeedforward, ILCFeedforwardParams, ILCParams, ilc_update
+from armtrack.control.learning import (ILCFeedforward, ILCFeedforwardParams, ILCGuard, ILCParams,
+                                      ilc_guarded_update)
 from armtrack.control.robust import (ADRC, AdaptiveRobust, AdaptiveRobustParams, ADRCParams, JointAngleCompensation,
                                      JointAngleCompensationParams)
 from armtrack.experiments.reproduce import seed000_budget as B0
@@ -84,7 +85,10 @@ SETTINGS = {
     "servo": {"omega_rad_s": 20.0, "law": "M(q)(3w^2 e + 3w e' + w^3 int e) + C qd + g, nominal model, "
               "|int e| <= 0.02 rad s"},
     "ilc": {"trials": 8, "gamma_p": "max(0.3, 0.8^k) at trial k", "q_cutoff_hz": 2.0, "period_s": 0.01,
-            "lead_samples": 1},
+            "lead_samples": 1,
+            # trial rejection: a seed whose trial diverged or whose RMSE exceeds reject_factor x its best accepted
+            # trial's goes back to its last accepted input and error, with its learning gain halved
+            "reject_factor": 1.2},
     "seeds": 20,
     "timing_seeds": 5,
     "log_every": 5,
@@ -218,6 +222,12 @@ def _run_ilc(setup, S, robot, plant, pc, p_log, seeds, trials, dt, log_every, pr
     ``q_meas(t)`` the IK of the triangulated point captured at ``t`` (the raw
     reference read ``L`` frames later): ILC is non-causal within a trial, so
     it may use the delayed measurement.
+
+    Trial rejection, per seed: a trial that diverged, or whose RMSE exceeds
+    ``reject_factor`` times the seed's best accepted trial, is discarded; the
+    next input is learned again from the last accepted trial's input and
+    error with the seed's learning gain halved (P-type learning is linear in
+    the error).  A real ILC installation guards its robot the same way.
     """
     from armtrack.reference import sample_reference
     spec = _specs(S)["raw"]
@@ -230,6 +240,7 @@ def _run_ilc(setup, S, robot, plant, pc, p_log, seeds, trials, dt, log_every, pr
     gam = [max(0.3, 0.8 ** k) for k in range(trials)]
     prm = ILCParams(gamma_p=gam, dt=h, lead=S["ilc"]["lead_samples"], q_cutoff=S["ilc"]["q_cutoff_hz"])
     per_trial, last = [], None
+    guard = ILCGuard.start(u)         # trial rejection, per seed (ilc_guarded_update)
     for j in range(trials):
         prog(j, trials, f"ILC trial {j + 1}/{trials}")
         gm, ge = episode_rngs(seeds, stream=trials - 1 - j)
@@ -239,21 +250,22 @@ def _run_ilc(setup, S, robot, plant, pc, p_log, seeds, trials, dt, log_every, pr
         err = tool_target_error(log, p_log)
         m = episode_metrics(log.t, err, S["threshold_m"], S["window_start_s"], S["min_hold_s"])
         ok = ~m["diverged"]          # a diverged seed (dropped from the run) is counted, not averaged as NaN
+        rm = np.where(ok, m["rmse_m"], np.inf)
+        # error on the ILC table grid (log is every log_every * dt = h)
+        ii = np.round(t_tab / (log_every * dt)).astype(int)
+        q_meas = sample_reference(tr.reference(), t_tab + lat).q_d          # (K, B, n)
+        started = np.isfinite(tr.p_est[np.clip(np.floor((t_tab + lat) * tr.fps + 1e-9).astype(int), 0,
+                                                len(tr.t) - 1)]).all(-1)
+        e = np.where(started[..., None], q_meas - log.q[ii], 0.0)
+        u_next, guard, accepted = ilc_guarded_update(prm, guard, u, e, rm, ok, j, S["ilc"]["reject_factor"])
         per_trial.append({"trial": j + 1, "rmse_m": float(m["rmse_m"][ok].mean()) if ok.any() else None,
                           "rmse_m_std": float(m["rmse_m"][ok].std()) if ok.any() else None,
                           "max_error_m": float(m["max_error_m"][ok].mean()) if ok.any() else None,
                           "tracking_time_s": float(m["tracking_time_censored_s"].mean()),
                           "settled_fraction": float(m["settled"].mean()), "gamma_p": gam[j],
-                          "diverged_seeds": int((~ok).sum())})
+                          "diverged_seeds": int((~ok).sum()), "rejected_seeds": int((~accepted).sum())})
         last = (tr, log, err, ctime, ticks)
-        if j < trials - 1:
-            # error on the ILC table grid (log is every log_every * dt = h)
-            ii = np.round(t_tab / (log_every * dt)).astype(int)
-            q_meas = sample_reference(tr.reference(), t_tab + lat).q_d          # (K, B, n)
-            started = np.isfinite(tr.p_est[np.clip(np.floor((t_tab + lat) * tr.fps + 1e-9).astype(int), 0,
-                                                    len(tr.t) - 1)]).all(-1)
-            e = np.where(started[..., None], q_meas - log.q[ii], 0.0)
-            u = ilc_update(prm, u, e, j)
+        u = u_next
     return per_trial, last
 
 

@@ -123,7 +123,9 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
         "joint-angle compensation and ILC send their position commands through the same servo.",
         "Baselines (the cited papers are not available; textbook forms of armtrack.control): [8] P-type ILC with "
         f"per-trial gains max(0.3, 0.8^k), zero-phase {S['ilc']['q_cutoff_hz']} Hz Q-filter, "
-        f"{S['ilc']['trials']} trials, learning from the capture-aligned joint error; [9] joint-angle compensation "
+        f"{S['ilc']['trials']} trials, learning from the capture-aligned joint error, with trial rejection (a seed's "
+        f"trial that diverges or exceeds {S['ilc']['reject_factor']:g}x its best accepted RMSE is discarded and its "
+        "gain halved); [9] joint-angle compensation "
         "q_c = q_d + 0.2 e + 2 int e (|int e| <= 0.02 rad s) through the servo; [10] adaptive robust (sliding surface s = e' + 20 e, "
         "K_D = 20 M_ii, adaptive switching gain); [11] linear ADRC (omega_c = 20, omega_o = 80 rad/s, b0 = 1/M_ii). "
         "They get the raw triangulated target, held between frames, without latency compensation.",
@@ -269,14 +271,17 @@ def _report(out_dir, res, S, log, err, plan, B, tracks, pc, p_log, pcap_true, il
     ax.errorbar([x["trial"] for x in tri], [x["rmse_m"] * 1e3 for x in tri], [x["rmse_m_std"] * 1e3 for x in tri],
                 marker="o", capsize=3)
     for x in tri:
-        if x.get("diverged_seeds"):
-            ax.annotate(f"{x['diverged_seeds']} diverged", (x["trial"], x["rmse_m"] * 1e3), fontsize=7,
-                        textcoords="offset points", xytext=(0, 8), ha="center")
+        txt = ", ".join(t for t in (f"{x['diverged_seeds']} diverged" if x.get("diverged_seeds") else "",
+                                    f"{x['rejected_seeds']} rejected" if x.get("rejected_seeds") else "") if t)
+        if txt:
+            ax.annotate(txt, (x["trial"], x["rmse_m"] * 1e3), fontsize=7, textcoords="offset points",
+                        xytext=(0, 8), ha="center")
     ax.set_xlabel("trial")
     ax.set_ylabel("RMSE (mm)")
     ax.set_title("[8] variable-gain ILC: RMSE per trial")
     rep.figure(fig, "fig_ilc_trials", "ILC learning curve (mean ± std over the seeds that did not diverge; a "
-               "diverged seed is dropped from its trial and counted). The table reports the last trial; the learning "
+               "diverged seed is dropped from its trial and counted; a rejected trial, diverged or worse than the seed's "
+               "best by the reject factor, is not learned from). The table reports the last trial; the learning "
                "trials before it are not counted in its tracking time.")
 
     # ---- other targets
