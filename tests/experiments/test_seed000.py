@@ -43,6 +43,11 @@ def test_results_contract(quick_runs):
     assert set(c) >= {"title", "header", "rows", "notes"}
     assert all(len(r) == len(c["header"]) for r in c["rows"]) and len(c["rows"]) == len(doc["methods"])
     assert set(doc["other_targets"]) == {"helix", "figure8", "lissajous", "singer"}
+    # the ILC learning curve: one entry per trial, divergence and trial rejection counted per seed
+    it = doc["ilc_trials"]
+    assert [t["trial"] for t in it] == list(range(1, doc["settings"]["ilc"]["trials"] + 1))
+    for t in it:
+        assert 0 <= t["diverged_seeds"] <= t["rejected_seeds"] <= doc["seeds"]
 
 
 def test_budget_bounds_and_conditions(quick_runs):
