@@ -86,9 +86,9 @@ def test_guarded_ilc_rejects_growing_trials_per_episode():
         rejected.append(~acc)
         ep = trial(plain)
         plain = ilc_update(prm, plain, ep, k)
-        # the contracting episode never rejects and is plain ILC, bit for bit (the same operations)
+        # the contracting episode never rejects and is plain ILC (another call path: a tolerance, not bits)
         assert acc[0]
-        np.testing.assert_array_equal(u[:, 0], plain[:, 0])
+        np.testing.assert_allclose(u[:, 0], plain[:, 0], rtol=0, atol=1e-12)
     norms, rejected = np.array(norms), np.array(rejected)
     assert rejected[:, 1].any() and guard.scale[1] < 1 and guard.scale[0] == 1
     # an accepted trial never exceeds 1.2 x the best before it; the last error is far below the first
@@ -107,7 +107,7 @@ def test_guarded_ilc_failed_trial_restarts_from_the_last_accepted_one():
     g = ILCGuard.start(u0)
     u1, g, acc = ilc_guarded_update(prm, g, u0, e0, np.array([1.0, 1.0, 1.0]), np.ones(3, bool), 0)
     assert acc.all()
-    np.testing.assert_array_equal(u1, ilc_update(prm, u0, e0, 0))
+    np.testing.assert_allclose(u1, ilc_update(prm, u0, e0, 0), rtol=0, atol=1e-12)
     # trial 1: episode 0 fine, episode 1 failed (diverged), episode 2 grew by 1.5x > 1.2x
     u2, g, acc = ilc_guarded_update(prm, g, u1, e1, np.array([0.9, np.nan, 1.5]), np.array([True, False, True]), 1)
     assert acc.tolist() == [True, False, False]
