@@ -168,37 +168,30 @@ def rbpf_params(p, N: int) -> RBPFParams:
 # Each returns (times (T,), positions (B, T, 3), velocities (B, T, 3), P(CA) (B, T)).
 
 
-def run_rbpf(rp: RBPFParams, zs, m0, seeds):
-    """armtrack RBPF, all B = len(seeds) episodes in one batched state; episode b draws from Generator(seeds[b])."""
+def _run_batched(family, params, zs, m0, rng, mode_prob):
+    """One armtrack family over all B episodes in one batched state: (times, positions, velocities, P(CA))."""
     B, T, _ = zs.shape
-    rng = [np.random.default_rng(s) for s in seeds]
-    PF = RaoBlackwellPF
-    st = PF.init(rp, rng, m0, P0)
+    st = family.init(params, rng, m0, P0, batch=B)
     times, pos, vel, pca = np.empty(T), np.empty((B, T, 3)), np.empty((B, T, 3)), np.empty((B, T))
     for k in range(T):
         z = zs[:, k]
         t = CLOCK()
-        est, st = PF.step(rp, st, z, rng)
+        est, st = family.step(params, st, z, rng)
         times[k] = CLOCK() - t
         pos[:, k], vel[:, k] = est.mean[:, :3], est.mean[:, 3:6]
-        pca[:, k] = rbpf_mode_probabilities(rp, st)[:, 1]
+        pca[:, k] = mode_prob(st)[:, 1]
     return times, pos, vel, pca
+
+
+def run_rbpf(rp: RBPFParams, zs, m0, seeds):
+    """armtrack RBPF, all B = len(seeds) episodes in one batched state; episode b draws from Generator(seeds[b])."""
+    rng = [np.random.default_rng(s) for s in seeds]
+    return _run_batched(RaoBlackwellPF, rp, zs, m0, rng, lambda st: rbpf_mode_probabilities(rp, st))
 
 
 def run_imm(p, zs, m0, seeds=None):
     """armtrack IMM, all B episodes in one batched state (deterministic: ``seeds`` unused)."""
-    B, T, _ = zs.shape
-    IMM = InteractingMultipleModel
-    st = IMM.init(p, None, m0, P0, batch=B)
-    times, pos, vel, pca = np.empty(T), np.empty((B, T, 3)), np.empty((B, T, 3)), np.empty((B, T))
-    for k in range(T):
-        z = zs[:, k]
-        t = CLOCK()
-        est, st = IMM.step(p, st, z)
-        times[k] = CLOCK() - t
-        pos[:, k], vel[:, k] = est.mean[:, :3], est.mean[:, 3:6]
-        pca[:, k] = mode_probabilities(st)[:, 1]
-    return times, pos, vel, pca
+    return _run_batched(InteractingMultipleModel, p, zs, m0, None, mode_probabilities)
 
 
 def stonesoup_models(p, padded: bool = False):

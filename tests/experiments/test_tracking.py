@@ -153,12 +153,12 @@ def test_mode_trackers_with_two_identical_modes_are_the_ekf_tracker(robot, rig, 
     from armtrack.estimation import constant_acceleration
     from armtrack.experiments import tracking_vision as TV
     ekf = run_vision(setup, TrackerSpec("e", "ekf", motion="ca", q=0.01), pf, *_rngs(2, 0))
-    orig = TV._imm_models
+    orig = TV._mode_models
 
     def same_modes(spec, rig_, mot, opts_):
         models, o = orig(spec, rig_, mot, opts_)
         return (constant_acceleration(rig_.dt, spec.q), models[1]), o
-    monkeypatch.setattr(TV, "_imm_models", same_modes)
+    monkeypatch.setattr(TV, "_mode_models", same_modes)
     two = run_vision(setup, TrackerSpec("m", kind, motion="ca", q=0.01, options=opts), pf, *_rngs(2, 0))
     np.testing.assert_allclose(two.p_est, ekf.p_est, rtol=0, atol=1e-9)
     np.testing.assert_allclose(two.q_ref, ekf.q_ref, rtol=0, atol=1e-8)

@@ -225,7 +225,7 @@ def ilc_guarded_update(params: ILCParams, guard: ILCGuard, u, e, score, ok, k: i
     acc = ok & np.isfinite(score) & (score <= reject_factor * guard.best)
     u_ok, e_ok = guard.u_ok.copy(), guard.e_ok.copy()
     u_ok[:, acc], e_ok[:, acc] = u[:, acc], np.nan_to_num(e[:, acc])
-    best = np.where(acc, np.minimum(guard.best, np.where(acc, score, np.inf)), guard.best)
+    best = np.where(acc, np.fmin(guard.best, score), guard.best)
     scale = np.where(acc, guard.scale, 0.5 * guard.scale)
     s = scale.reshape((1, B) + (1,) * (u.ndim - 2))
     return ilc_update(params, u_ok, e_ok * s, k), ILCGuard(u_ok, e_ok, best, scale), acc

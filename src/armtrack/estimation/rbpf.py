@@ -84,21 +84,13 @@ from scipy.stats import gamma as _gamma
 
 from ..errors import InputError, NumericalError
 from .base import Estimate, broadcast_prior, draw_uniform, missing_rows, rng_batch, rng_subset
-from .imm import ModeParams, _check_probabilities, check_gaussian_measurement, embed_models
+from .imm import ModeParams, _check_probabilities, _combine, _sym, _T, check_gaussian_measurement, embed_models
 from .resampling import get_resampler
 
 __all__ = ["RBPFParams", "RBPFState", "RaoBlackwellPF", "NoiseClasses", "noise_classes", "student_t_scales",
            "rbpf_mode_probabilities"]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
-
-
-def _T(a):
-    return np.swapaxes(a, -1, -2)
-
-
-def _sym(a):
-    return 0.5 * (a + _T(a))
 
 
 def _cholesky_small(S: np.ndarray) -> np.ndarray:
@@ -546,8 +538,4 @@ class RaoBlackwellPF:
             w = w.reshape(B, N * r)
         else:
             w, x, P = np.exp(state.logw), state.means, state.covs
-        w = w / w.sum(axis=1, keepdims=True)
-        mean = np.einsum("bn,bnd->bd", w, x)
-        dx = x - mean[:, None]
-        cov = np.einsum("bn,bnde->bde", w, P) + np.einsum("bnd,bne->bde", w[..., None] * dx, dx)
-        return Estimate(mean, _sym(cov))
+        return Estimate(*_combine(w / w.sum(axis=1, keepdims=True), x, P))

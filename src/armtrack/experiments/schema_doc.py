@@ -91,6 +91,7 @@ def parameter_rows() -> list[tuple]:
     from armtrack.control.base import get_controller
     from armtrack.estimation import ESTIMATORS
     from armtrack.experiments.params import is_gain
+    from armtrack.experiments.tracking_spec import IMM_OPTIONS, MODE_ESTIMATORS
     from armtrack.experiments.schema_checks import init_fields
     from armtrack.experiments.schema_tracking import estimator_options
     from armtrack.sim.disturbances import DISTURBANCES
@@ -113,8 +114,7 @@ def parameter_rows() -> list[tuple]:
     for name in names("estimator"):
         opts = estimator_options(name)
         defaults = {f.name: f.default for f in dataclasses.fields(ESTIMATORS[name].Params)} if opts else {}
-        if name in ("imm", "rbpf"):
-            from armtrack.experiments.tracking_vision import IMM_OPTIONS
+        if name in MODE_ESTIMATORS:
             defaults.update(IMM_OPTIONS)
         valid = {"resampler": f" ({', '.join(names('resampler'))})"}
         rows.append(("estimator.options", name, _fields_text(

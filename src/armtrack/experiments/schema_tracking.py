@@ -48,8 +48,6 @@ ESTIMATOR_OPTIONS = {
     "scale_classes": ("integer", 1),     # rbpf: classes of the Student-t scale mixture per camera
 }
 
-#: Options a family's tracker takes beyond its Params fields.
-FAMILY_OPTIONS = {"imm": ("q_cv", "p_switch"), "rbpf": ("q_cv", "p_switch")}
 
 
 def estimator_options(kind: str) -> tuple:
@@ -59,7 +57,10 @@ def estimator_options(kind: str) -> tuple:
     from armtrack.estimation import ESTIMATORS
     if kind not in ESTIMATORS:
         return ()
-    fields = {f.name for f in dataclasses.fields(ESTIMATORS[kind].Params)} | set(FAMILY_OPTIONS.get(kind, ()))
+    from armtrack.experiments.tracking_spec import IMM_OPTIONS, MODE_ESTIMATORS
+    # the mode trackers' own options (their CV mode and switching) beyond the family's Params fields
+    fields = {f.name for f in dataclasses.fields(ESTIMATORS[kind].Params)} | (
+        set(IMM_OPTIONS) if kind in MODE_ESTIMATORS else set())
     return tuple(k for k in ESTIMATOR_OPTIONS if k in fields)
 
 

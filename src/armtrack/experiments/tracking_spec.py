@@ -18,7 +18,7 @@ from armtrack.errors import InputError
 from armtrack.estimation import ESTIMATORS, constant_acceleration, constant_velocity, singer
 from armtrack.reference import JointReference
 
-__all__ = ["TOOL_DOWN", "ESTIMATOR_KINDS", "GAUSSIAN_ESTIMATORS", "MOTIONS", "MOTION_DIM", "FEEDFORWARD", "TrackerSpec", "TrackingSetup", "VisionTrack",
+__all__ = ["TOOL_DOWN", "ESTIMATOR_KINDS", "GAUSSIAN_ESTIMATORS", "MODE_ESTIMATORS", "IMM_OPTIONS", "MOTIONS", "MOTION_DIM", "FEEDFORWARD", "TrackerSpec", "TrackingSetup", "VisionTrack",
            "concat_tracks", "subset_track"]
 
 TOOL_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
@@ -32,6 +32,12 @@ ESTIMATOR_KINDS = (*ESTIMATORS, "raw", "oracle", "true_kf")
 #: The Kalman-family estimators: Gaussian pixel likelihood only (no robust model), validation-gated by the
 #: tracker, and told a condition's true noise level rather than given its likelihood.
 GAUSSIAN_ESTIMATORS = ("kf", "ekf", "ukf", "imm")
+
+#: Estimators whose tracker pairs a quiet CV mode with the spec's 9-state model
+#: (``tracking_vision._mode_models``).
+MODE_ESTIMATORS = ("imm", "rbpf")
+#: Those trackers' own options (``estimator.options`` of a scenario) and their defaults.
+IMM_OPTIONS = {"q_cv": 0.002, "p_switch": 0.02}
 
 #: Motion models of the tracking filters (and of the prediction, :func:`predict_state`), as
 #: ``builder(dt, q, tau) -> LinearMotion``.  ``q``: CV, the acceleration white noise's spectral density

@@ -17,7 +17,7 @@ import numpy as np
 from armtrack.errors import InputError
 from armtrack.streams import episode_streams
 from armtrack.estimation.kalman import linear_measurement_problem
-from armtrack.experiments.tracking_spec import (GAUSSIAN_ESTIMATORS, MOTION_DIM, MOTIONS, TOOL_DOWN, TrackerSpec, TrackingSetup, VisionTrack,
+from armtrack.experiments.tracking_spec import (GAUSSIAN_ESTIMATORS, IMM_OPTIONS, MODE_ESTIMATORS, MOTION_DIM, MOTIONS, TOOL_DOWN, TrackerSpec, TrackingSetup, VisionTrack,
                                                 concat_tracks)
 from armtrack.robot import kinematics as kin
 from armtrack.robot.ik import ik_lm
@@ -97,19 +97,11 @@ def _build_filter(spec: TrackerSpec, rig, sigma_px):
         raise InputError(problem, path="estimator")
     fam_opts = {k: v for k, v in spec.options.items() if k not in ("nu", "p_outlier", "model")}
     if spec.estimator in MODE_ESTIMATORS:
-        mot, fam_opts = _imm_models(spec, rig, mot, fam_opts)
+        mot, fam_opts = _mode_models(spec, rig, mot, fam_opts)
     return fam, make_params(spec.estimator, mot, lik, **fam_opts), dim
 
 
-#: The IMM tracker's own options (``estimator.options`` of a scenario) and their defaults; the
-#: Rao-Blackwellised PF takes the same modes.
-IMM_OPTIONS = {"q_cv": 0.002, "p_switch": 0.02}
-
-#: Estimators whose tracker pairs a CV mode with the spec's 9-state model (:func:`_imm_models`).
-MODE_ESTIMATORS = ("imm", "rbpf")
-
-
-def _imm_models(spec: TrackerSpec, rig, mot, opts: dict):
+def _mode_models(spec: TrackerSpec, rig, mot, opts: dict):
     """The modes of the IMM (and RBPF) tracker: a quiet CV mode and the spec's own 9-state model.
 
     ``options``: ``q_cv`` (the CV mode's density, m^2/s^3, default 0.002, the
